@@ -6,6 +6,7 @@ Bad input ends with one line on stderr saying what is wrong and how to mend it, 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from m3l_eval import __version__
@@ -569,6 +570,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("m3l-eval: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`m3l-eval envs | head`): stop quietly, like other Unix tools.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -72,17 +72,25 @@ def sincos_2d(grid: int, dim: int) -> torch.Tensor:
 
 
 def image_channels_first(image: torch.Tensor) -> torch.Tensor:
-    """(B, F, H, W, 3) in [0, 1] -> (B, 3F, H, W)."""
+    """(B, F, H, W, 3) in [0, 1] -> (B, 3F, H, W), channel 3f + c = frame f's colour c.
+
+    One copy, laid out channels-last (the stems' convolution layout), so the stem does not copy
+    again: the input copies were a third of an update's time."""
     b, f, h, w, c = image.shape
-    return image.permute(0, 1, 4, 2, 3).reshape(b, f * c, h, w)
+    return image.permute(0, 2, 3, 1, 4).reshape(b, h, w, f * c).permute(0, 3, 1, 2)
 
 
-def tactile_per_sensor(tactile: torch.Tensor) -> list[torch.Tensor]:
-    """(B, F, 3S, 32, 32) -> S tensors (B, 3F, 32, 32), each sensor's frames stacked in channels."""
+def tactile_per_sensor(tactile: torch.Tensor, normalise: bool = False) -> list[torch.Tensor]:
+    """(B, F, 3S, 32, 32) -> S tensors (B, 3F, 32, 32), each sensor's frames stacked in channels
+    (channel 3f + c), channels-last like `image_channels_first`; `normalise` applies
+    `normalise_tactile` on that one copy."""
     b, f, c, h, w = tactile.shape
     sensors = c // 3
-    per = tactile.reshape(b, f, sensors, 3, h, w).permute(2, 0, 1, 3, 4, 5)
-    return [per[s].reshape(b, f * 3, h, w) for s in range(sensors)]
+    per = tactile.reshape(b, f, sensors, 3, h, w).permute(2, 0, 4, 5, 1, 3).contiguous().reshape(sensors, b, h, w, f * 3)
+    if normalise:  # in place on the copy; out of place if there was nothing to copy
+        shares_input = per.untyped_storage().data_ptr() == tactile.untyped_storage().data_ptr()
+        per = normalise_tactile(per) if shares_input else per.add_(TACTILE_SHIFT).div_(TACTILE_SCALE)
+    return [per[s].permute(0, 3, 1, 2) for s in range(sensors)]
 
 
 TACTILE_SHIFT, TACTILE_SCALE = 1.0, 2.0  # the reference's (x - (-1)) / (1 - (-1)) normalisation

@@ -44,7 +44,7 @@ class CardResult:
         return self.low > self.random_high
 
 
-def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25) -> CardResult:
+def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, deterministic: bool = True) -> CardResult:
     meta = read_metadata(checkpoint)
     protocol = parse_protocol({"name": "model-card", "task": meta["task"], "episodes": episodes,
                                "first_seed": CARD_FIRST_SEED})
@@ -53,7 +53,7 @@ def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25) -> Card
     results = {"policy": [], "random": []}
     for start in range(0, episodes, batch):
         seeds = protocol.seeds[start: start + batch]
-        results["policy"] += run_episodes(policy, meta["task"], protocol, protocol.cells[0], seeds)
+        results["policy"] += run_episodes(policy, meta["task"], protocol, protocol.cells[0], seeds, deterministic)
         results["random"] += run_episodes(random, meta["task"], protocol, protocol.cells[0], seeds)
     wins = sum(r.success for r in results["policy"])
     ci = wilson_interval(wins, episodes)
@@ -91,6 +91,8 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
     checkpoint = Path(checkpoint)
     meta = read_metadata(checkpoint)
     result = evaluate_in_domain(checkpoint, episodes)
+    # Sampled actions too: the reference's own evaluation callback sampled (deterministic=False).
+    sampled = evaluate_in_domain(checkpoint, episodes, deterministic=False)
     paths = paths_for(checkpoint)
     stem = checkpoint.name[: -len(".safetensors")]
     curve_png = checkpoint.with_name(stem + ".curve.png")
@@ -105,6 +107,10 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
         verdict.append(f"**Falls short of the {aim:.0%} aim** for {meta['task']} in-domain success.")
     if not verdict:
         verdict.append("Clearly beats a random policy (lower bound above the random policy's upper bound).")
+    if sampled.beats_random != result.beats_random:
+        verdict.append(f"With sampled actions it {'does' if sampled.beats_random else 'does not'} clearly beat "
+                       f"random ({sampled.rate:.1%}, lower bound {sampled.low:.1%}); the verdict above is for the "
+                       f"deterministic policy, which the evaluation commands run by default.")
     command = command or (f"m3l-eval train --task {meta['task']} --method {meta['method']} "
                           f"--seed {meta['training_seed']} --preset {cfg.get('preset', 'cpu')} --steps {cfg['total_steps']}")
     lines = [
@@ -116,11 +122,13 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
         f"| preset | `{cfg.get('preset', 'custom')}` |",
         f"| in-domain success | **{result.rate:.1%}** ({result.success}/{result.episodes}; 95 % Wilson "
         f"[{result.low:.1%}, {result.high:.1%}]) |",
+        f"| in-domain success, sampled actions | {sampled.rate:.1%} ({sampled.success}/{sampled.episodes}; "
+        f"95 % Wilson [{sampled.low:.1%}, {sampled.high:.1%}]) |",
         f"| random policy, same seeds | upper 95 % bound {result.random_high:.1%} |",
         f"| mean return | {result.mean_return:.1f} |",
         f"| file sha256 | `{file_digest(checkpoint)}` |", "",
         *verdict, "",
-        f"Evaluated deterministically on episode seeds {CARD_FIRST_SEED}-{CARD_FIRST_SEED + result.episodes - 1} "
+        f"Evaluated with the mean action (and again with sampled actions) on episode seeds {CARD_FIRST_SEED}-{CARD_FIRST_SEED + result.episodes - 1} "
         f"(the task's training conditions), which neither training resets nor its periodic evaluations use.",
         "", f"Trained with: `{command}`", "",
     ]
@@ -144,7 +152,7 @@ def update_policy_index(folder) -> Path:
         summary = ""
         if card.is_file():
             for line in card.read_text().splitlines():
-                if line.startswith("| in-domain success"):
+                if line.startswith("| in-domain success |"):
                     summary = line.split("|")[2].strip()
         rows.append(f"| [{checkpoint.name}]({card.name}) | {meta['task']} | {meta['method']} | {meta['training_seed']} "
                     f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {summary} |")

@@ -110,3 +110,23 @@ def test_frozen_method_loads_a_local_encoder_file_and_keeps_it_frozen(tmp_path):
         read_encoder_file(junk)
     with pytest.raises(FrozenEncoderError, match="needs a pretrained encoder"):
         get_method("frozen").build(dc_replace(spec, encoder=None))
+
+
+def test_stacked_frames_land_in_the_documented_channels_without_touching_the_input():
+    from m3l_eval.models.tokens import image_channels_first, normalise_tactile, tactile_per_sensor
+
+    image = torch.rand(2, 4, 64, 64, 3)
+    stacked = image_channels_first(image)
+    assert stacked.shape == (2, 12, 64, 64) and stacked.is_contiguous(memory_format=torch.channels_last)
+    for f in range(4):
+        for c in range(3):
+            assert torch.equal(stacked[:, 3 * f + c], image[:, f, :, :, c])  # channel 3f + c: frame f, colour c
+    for frames, sensors in [(4, 2), (1, 1)]:
+        tactile = torch.randn(2, frames, 3 * sensors, 32, 32)
+        before = tactile.clone()
+        per_sensor = tactile_per_sensor(tactile, normalise=True)
+        assert torch.equal(tactile, before)  # normalised on a copy, never in place on the observation
+        assert len(per_sensor) == sensors
+        for s, x in enumerate(per_sensor):
+            for f in range(frames):
+                assert torch.allclose(x[:, 3 * f:3 * f + 3], normalise_tactile(tactile[:, f, 3 * s:3 * s + 3]))

@@ -117,8 +117,11 @@ def test_model_card_reports_the_in_domain_rate_with_its_interval(m3l_run):
     card = write_model_card(m3l_run, episodes=2).read_text()
     assert "| in-domain success |" in card and "95 % Wilson" in card and "random policy" in card
     assert "Falls short" in card  # 512 steps of training do not beat random on insertion
+    assert "| in-domain success, sampled actions |" in card
     index = update_policy_index(m3l_run.parent).read_text()
     assert m3l_run.name in index and "| insertion | m3l | 0 |" in index
+    deterministic = next(l for l in card.splitlines() if l.startswith("| in-domain success |")).split("|")[2]
+    assert index.rstrip().endswith(deterministic.strip() + " |")  # the index shows the primary (mean-action) rate
 
 
 def test_resume_from_the_weights_alone_when_the_training_state_is_gone(tmp_path):
