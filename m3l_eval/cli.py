@@ -98,6 +98,9 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.resume:
         raise UsageError(f"{out} exists; pass --resume to continue it or --out for a new file")
     cfg = preset(args.preset, task, args.method, total_steps=args.steps)
+    preset_name = args.preset
+    if args.resume and out.is_file():
+        cfg, preset_name = _saved_train_config(out, cfg, args.steps)
     from m3l_eval.train.ppo import train
 
     from m3l_eval.models.frozen import FrozenEncoderError
@@ -106,11 +109,32 @@ def _cmd_train(args) -> int:
         raise UsageError("--method frozen needs --encoder PATH (a local frozen-encoder file; nothing is downloaded)")
     try:
         path = train(task, args.method, args.seed, cfg, out, resume=args.resume, device=args.device,
-                     preset_name=args.preset, encoder_path=args.encoder)
+                     preset_name=preset_name, encoder_path=args.encoder)
     except (CheckpointError, FrozenEncoderError) as err:
         raise UsageError(str(err)) from None
     print(f"wrote {path}")
     return 0
+
+
+def _saved_train_config(out, current, steps):
+    """A resumed run keeps the hyper-parameters it started with, whatever the preset says today;
+    only `--steps` may extend it. Says which values differ from today's preset."""
+    from dataclasses import replace
+
+    from m3l_eval.train.checkpoint import CheckpointError, read_metadata
+    from m3l_eval.train.presets import TrainConfig
+
+    try:
+        saved = read_metadata(out)["train_config"]
+    except CheckpointError as err:
+        raise UsageError(str(err)) from None
+    cfg = TrainConfig.from_dict(saved)
+    cfg = replace(cfg, total_steps=steps if steps is not None else cfg.total_steps)
+    changed = [f"{k} {v} (preset now {getattr(current, k)})" for k, v in cfg.to_dict().items()
+               if k != "total_steps" and v != getattr(current, k)]
+    if changed:
+        print(f"resuming with the run's own config, not today's preset: {', '.join(changed)}", file=sys.stderr)
+    return cfg, saved.get("preset", "custom")
 
 
 def _cmd_card(args) -> int:

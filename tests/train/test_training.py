@@ -137,3 +137,16 @@ def test_resume_from_the_weights_alone_when_the_training_state_is_gone(tmp_path)
     assert read_metadata(out)["env_steps"] == 512
     with pytest.raises(CheckpointError, match="holds privileged seed 2"):
         train("insertion", "privileged", 3, replace(cfg, total_steps=768), out, resume=True, progress=False)
+
+
+def test_cli_resume_keeps_the_runs_own_config_when_the_preset_changed(m3l_run, monkeypatch, capsys):
+    import m3l_eval.train.ppo as ppo
+
+    seen = {}
+    monkeypatch.setattr(ppo, "train", lambda task, method, seed, cfg, out, **kw: seen.update(cfg=cfg, **kw) or out)
+    assert main(["train", "--task", "insertion", "--method", "m3l", "--out", str(m3l_run), "--resume",
+                 "--steps", "2048"]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.rollout, cfg.batch_size, cfg.dim, cfg.total_steps) == (256, 64, 32, 2048)  # saved, not today's cpu preset
+    assert seen["preset_name"] == "custom"  # the saved run's (the fixture called train() with no preset)
+    assert "resuming with the run's own config" in capsys.readouterr().err
