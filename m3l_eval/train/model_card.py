@@ -44,21 +44,26 @@ class CardResult:
         return self.low > self.random_high
 
 
-def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, deterministic: bool = True) -> CardResult:
+def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, deterministic: bool = True,
+                       random_high: float | None = None) -> CardResult:
+    """In-domain success on the card's seeds; the random policy runs on the same seeds unless its
+    upper bound is given (a second pass of the same policy, sampling)."""
     meta = read_metadata(checkpoint)
     protocol = parse_protocol({"name": "model-card", "task": meta["task"], "episodes": episodes,
                                "first_seed": CARD_FIRST_SEED})
     policy = load_policy(str(checkpoint))
-    random = load_policy(f"random:{meta['task']}")
+    random = load_policy(f"random:{meta['task']}") if random_high is None else None
     results = {"policy": [], "random": []}
     for start in range(0, episodes, batch):
         seeds = protocol.seeds[start: start + batch]
         results["policy"] += run_episodes(policy, meta["task"], protocol, protocol.cells[0], seeds, deterministic)
-        results["random"] += run_episodes(random, meta["task"], protocol, protocol.cells[0], seeds)
+        if random_high is None:
+            results["random"] += run_episodes(random, meta["task"], protocol, protocol.cells[0], seeds)
     wins = sum(r.success for r in results["policy"])
     ci = wilson_interval(wins, episodes)
-    random_ci = wilson_interval(sum(r.success for r in results["random"]), episodes)
-    return CardResult(wins, episodes, ci.low, ci.high, random_ci.high,
+    if random_high is None:
+        random_high = wilson_interval(sum(r.success for r in results["random"]), episodes).high
+    return CardResult(wins, episodes, ci.low, ci.high, random_high,
                       float(np.mean([r.episode_return for r in results["policy"]])))
 
 
@@ -87,12 +92,19 @@ def _plot_curve(curve: Path, out: Path, title: str) -> bool:
     return True
 
 
+def _config_summary(cfg: dict) -> str:
+    """The values that decide a run, as trained (a preset can change after a policy ships)."""
+    keys = ["n_envs", "rollout", "batch_size", "epochs", "lr", "frame_stack", "dim", "depth", "grid",
+            "mae_batch_size", "mask_ratio", "log_std_init"]
+    return ", ".join(f"{k} {cfg[k]}" for k in keys if k in cfg)
+
+
 def write_model_card(checkpoint, episodes: int = 100, command: str | None = None) -> Path:
     checkpoint = Path(checkpoint)
     meta = read_metadata(checkpoint)
     result = evaluate_in_domain(checkpoint, episodes)
     # Sampled actions too: the reference's own evaluation callback sampled (deterministic=False).
-    sampled = evaluate_in_domain(checkpoint, episodes, deterministic=False)
+    sampled = evaluate_in_domain(checkpoint, episodes, deterministic=False, random_high=result.random_high)
     paths = paths_for(checkpoint)
     stem = checkpoint.name[: -len(".safetensors")]
     curve_png = checkpoint.with_name(stem + ".curve.png")
@@ -120,6 +132,7 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
         f"| training seed | {meta['training_seed']} |", f"| env steps | {meta['env_steps']:,} |",
         f"| wall time | {meta['wall_time_s'] / 60:.0f} min (CPU, {cfg['n_envs']} env workers) |",
         f"| preset | `{cfg.get('preset', 'custom')}` |",
+        f"| hyper-parameters | {_config_summary(cfg)} |",
         f"| in-domain success | **{result.rate:.1%}** ({result.success}/{result.episodes}; 95 % Wilson "
         f"[{result.low:.1%}, {result.high:.1%}]) |",
         f"| in-domain success, sampled actions | {sampled.rate:.1%} ({sampled.success}/{sampled.episodes}; "
