@@ -97,10 +97,12 @@ def _cmd_train(args) -> int:
         raise UsageError(f"--out must end in .safetensors (checkpoints are safetensors files), got {out}")
     if out.exists() and not args.resume:
         raise UsageError(f"{out} exists; pass --resume to continue it or --out for a new file")
-    cfg = preset(args.preset, task, args.method, total_steps=args.steps)
+    cfg = preset(args.preset, task, args.method, total_steps=args.steps, **_config_overrides(args.set))
     preset_name = args.preset
     if args.resume and out.is_file():
         cfg, preset_name = _saved_train_config(out, cfg, args.steps)
+    if cfg.problem():
+        raise UsageError(f"training config: {cfg.problem()}; mend the --set values")
     from m3l_eval.train.ppo import train
 
     from m3l_eval.models.frozen import FrozenEncoderError
@@ -114,6 +116,39 @@ def _cmd_train(args) -> int:
         raise UsageError(str(err)) from None
     print(f"wrote {path}")
     return 0
+
+
+def _config_overrides(pairs: list[str]) -> dict:
+    """`--set KEY=VALUE` pairs -> TrainConfig values of the field's type."""
+    from dataclasses import fields
+
+    from m3l_eval.train.presets import TrainConfig
+
+    known = {f.name: f for f in fields(TrainConfig)}
+    out = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or key not in known or key == "total_steps":
+            raise UsageError(f"--set {pair!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(k for k in known if k != 'total_steps')} (total steps: --steps)")
+        default = getattr(TrainConfig(), key)
+        try:
+            if text.lower() == "none" and key == "mae_batch_size":
+                value = None
+            elif isinstance(default, bool):
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                value = text.lower() == "true"
+            elif isinstance(default, tuple):
+                value = tuple(int(x) for x in text.strip("()[]").split(","))
+            elif isinstance(default, float):
+                value = float(text)
+            else:
+                value = int(text)
+        except ValueError:
+            raise UsageError(f"--set {pair!r}: {key} takes a value like {default!r}") from None
+        out[key] = value
+    return out
 
 
 def _saved_train_config(out, current, steps):
@@ -560,6 +595,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue the run saved at --out")
     train.add_argument("--device", default="auto", help="auto (a GPU when there is one), cpu or cuda")
     train.add_argument("--encoder", default=None, help="frozen method: a local frozen-encoder .safetensors file")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one preset value, e.g. --set batch_size=256 (repeatable; a model card "
+                            "lists those that reproduce its run)")
     train.set_defaults(func=_cmd_train)
 
     card = sub.add_parser("card", help="evaluate a checkpoint in-domain and write its model card")

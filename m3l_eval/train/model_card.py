@@ -92,6 +92,24 @@ def _plot_curve(curve: Path, out: Path, title: str) -> bool:
     return True
 
 
+def _train_command(meta: dict) -> str:
+    """The command that retrains this policy today: its preset, plus `--set` for every value the
+    preset has changed since (or that was never the preset's), and the steps it really ran."""
+    from m3l_eval.train.presets import PRESETS, TrainConfig, preset
+
+    cfg = meta["train_config"]
+    name = cfg.get("preset", "cpu")
+    base = preset(name if name in PRESETS else "cpu", meta["task"], meta["method"]).to_dict()
+    saved = TrainConfig.from_dict(cfg).to_dict()
+    sets = []
+    for key, value in saved.items():
+        if key != "total_steps" and value != base[key]:
+            text = ",".join(map(str, value)) if isinstance(value, (tuple, list)) else str(value)
+            sets.append(f" --set {key}={text}")
+    return (f"m3l-eval train --task {meta['task']} --method {meta['method']} --seed {meta['training_seed']} "
+            f"--preset {name if name in PRESETS else 'cpu'} --steps {meta['env_steps']}{''.join(sets)}")
+
+
 def _config_summary(cfg: dict) -> str:
     """The values that decide a run, as trained (a preset can change after a policy ships)."""
     keys = ["n_envs", "rollout", "batch_size", "epochs", "lr", "frame_stack", "dim", "depth", "grid",
@@ -123,8 +141,7 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
         verdict.append(f"With sampled actions it {'does' if sampled.beats_random else 'does not'} clearly beat "
                        f"random ({sampled.rate:.1%}, lower bound {sampled.low:.1%}); the verdict above is for the "
                        f"deterministic policy, which the evaluation commands run by default.")
-    command = command or (f"m3l-eval train --task {meta['task']} --method {meta['method']} "
-                          f"--seed {meta['training_seed']} --preset {cfg.get('preset', 'cpu')} --steps {cfg['total_steps']}")
+    command = command or _train_command(meta)
     lines = [
         f"# {stem}", "",
         "| | |", "|---|---|",

@@ -47,6 +47,26 @@ class TrainConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def problem(self) -> str | None:
+        """The first inconsistency among the values, as a sentence, or None."""
+        if min(self.n_envs, self.rollout, self.batch_size, self.epochs, self.frame_stack, self.dim) < 1:
+            return "n_envs, rollout, batch_size, epochs, frame_stack and dim must be positive"
+        if self.rollout % self.n_envs:
+            return f"rollout {self.rollout} is not a multiple of n_envs {self.n_envs}"
+        if self.batch_size > self.rollout:
+            return f"batch_size {self.batch_size} exceeds the rollout {self.rollout}"
+        if self.mae_batch_size is not None and not 1 <= self.mae_batch_size <= self.batch_size:
+            return f"mae_batch_size {self.mae_batch_size} must lie in [1, batch_size {self.batch_size}]"
+        if self.dim % self.heads or self.decoder_dim % self.decoder_heads:
+            return "dim and decoder_dim must be multiples of their head counts"
+        if self.grid not in (4, 8):
+            return f"grid must be 4 or 8, got {self.grid}"
+        if not 0.0 <= self.mask_ratio < 1.0:
+            return f"mask_ratio must lie in [0, 1), got {self.mask_ratio}"
+        if self.lr <= 0:
+            return f"lr must be positive, got {self.lr}"
+        return None
+
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         known = {f.name for f in fields(cls)}
@@ -76,8 +96,13 @@ TASK_OVERRIDES = {("paper", "door"): {"rollout": 4800}}
 METHOD_OVERRIDES = {("cpu", "privileged"): {"lr": 1e-3, "frame_stack": 1, "n_envs": 4}}
 
 
-def preset(name: str, task: str | None = None, method: str | None = None, **overrides) -> TrainConfig:
+def preset(name: str, task: str | None = None, method: str | None = None, total_steps: int | None = None,
+           **overrides) -> TrainConfig:
+    """The preset for this task and method, then `overrides` as given (None included: it is a value
+    for `mae_batch_size`); `total_steps` only when not None."""
     if name not in PRESETS:
         raise KeyError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}")
     cfg = replace(PRESETS[name], **TASK_OVERRIDES.get((name, task), {}), **METHOD_OVERRIDES.get((name, method), {}))
-    return replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    if total_steps is not None:
+        overrides["total_steps"] = total_steps
+    return replace(cfg, **overrides)

@@ -150,3 +150,30 @@ def test_cli_resume_keeps_the_runs_own_config_when_the_preset_changed(m3l_run, m
     assert (cfg.rollout, cfg.batch_size, cfg.dim, cfg.total_steps) == (256, 64, 32, 2048)  # saved, not today's cpu preset
     assert seen["preset_name"] == "custom"  # the saved run's (the fixture called train() with no preset)
     assert "resuming with the run's own config" in capsys.readouterr().err
+
+
+def test_train_set_overrides_one_value_and_rejects_bad_ones(tmp_path, monkeypatch, capsys):
+    import m3l_eval.train.ppo as ppo
+
+    seen = {}
+    monkeypatch.setattr(ppo, "train", lambda task, method, seed, cfg, out, **kw: seen.update(cfg=cfg) or out)
+    out = str(tmp_path / "run.safetensors")
+    assert main(["train", "--task", "door", "--method", "m3l", "--out", out, "--set", "batch_size=256",
+                 "--set", "lr=1e-3", "--set", "stem_widths=8,16,16", "--set", "mae_batch_size=none"]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.batch_size, cfg.lr, cfg.stem_widths, cfg.mae_batch_size) == (256, 1e-3, (8, 16, 16), None)
+    assert cfg.rollout == preset("cpu", "door", "m3l").rollout  # the rest stays the preset's
+    for bad, message in [("batch=3", "expected KEY=VALUE"), ("lr=fast", "lr takes a value like"),
+                         ("total_steps=9", "--steps"), ("batch_size=99999", "exceeds the rollout")]:
+        assert main(["train", "--task", "door", "--method", "m3l", "--out", out, "--set", bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_model_card_command_reproduces_the_runs_config(m3l_run):
+    from m3l_eval.train.model_card import _train_command
+
+    command = _train_command(read_metadata(m3l_run))
+    assert command.startswith("m3l-eval train --task insertion --method m3l --seed 0 --preset cpu --steps 512")
+    assert "--set rollout=256" in command and "--set stem_widths=8,16,16" in command
+    assert "--set lr=" not in command  # unchanged values are left to the preset
