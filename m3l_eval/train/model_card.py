@@ -191,7 +191,8 @@ def update_policy_index(folder) -> Path:
         "# Shipped policies", "",
         "Trained by `m3l-eval train` with the `cpu` preset on this project's 2-core machines; each has a model",
         "card (`.md`) with its in-domain success over 100 episodes and its learning curve. Load with",
-        "`m3l-eval noise --policy policies/FILE` or `m3l_eval.evaluate.load_policy`.", "",
+        "`m3l-eval noise --policy policies/FILE` or `m3l_eval.evaluate.load_policy`. Wall times are as measured",
+        "on 2 cores, often shared by two or three training runs at once.", "",
         "| policy | task | method | seed | env steps | wall time | in-domain success (95 % Wilson) |",
         "|---|---|---|---|---|---|---|", *rows, ""]))
     return index
