@@ -159,7 +159,8 @@ def plot_bar_panels(data: pd.DataFrame, rows: list[str], cols: list[str], title:
 
 def plot_learning_curves(curves: pd.DataFrame, title: str = "", panels: str | None = None) -> plt.Figure:
     """Evaluation success vs env steps: one thin line per training seed, the mean over seeds thick
-    (on the steps all seeds share); a single seed gets its evaluation's interval as a band.
+    (on the steps all seeds share); a single seed gets its evaluation's interval as a band. Dashed:
+    the training episodes' success (sampled actions), when the curve CSV has it.
 
     ``curves``: rows of the checkpoints' curve CSVs with columns task, method, training_seed,
     env_steps, eval_success_rate, eval_ci_low, eval_ci_high. ``panels`` names a column to split
@@ -186,8 +187,17 @@ def plot_learning_curves(curves: pd.DataFrame, title: str = "", panels: str | No
                 mean = mean_learning_curve(rows)
                 ax.plot(mean["env_steps"], mean["eval_success_rate"], color=colour, lw=2.0,
                         label=f"{method} (mean of {len(seeds)} seeds)")
+            # Between evaluations (few episodes, mean action), the training episodes' success with
+            # sampled actions shows how fast each method learns: dashed, mean over seeds.
+            if "train_success_rate" in rows and pd.to_numeric(rows["train_success_rate"], errors="coerce").notna().any():
+                train = rows.assign(train_success_rate=pd.to_numeric(rows["train_success_rate"], errors="coerce"))
+                train = train.dropna(subset=["train_success_rate"])
+                per_seed = train.pivot_table(index="env_steps", columns="training_seed",
+                                             values="train_success_rate").dropna()
+                ax.plot(per_seed.index, per_seed.mean(axis=1), color=colour, lw=1.2, ls="--",
+                        label=f"{method}, training episodes (sampled)")
         ax.set_xlabel("env steps")
-        ax.set_ylabel("evaluation success rate")
+        ax.set_ylabel("success rate")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
