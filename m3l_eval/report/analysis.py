@@ -396,7 +396,7 @@ def method_table(episodes: pd.DataFrame, level: float = 0.95, alpha: float = 0.0
 # ---- robustness curves --------------------------------------------------------------------------------
 
 CURVE_POINT_COLUMNS = ["protocol", "task", "method", MODE, "axis", "side", "unit", "x", "distance", "variance",
-                       "tick", "cell", "is_clean", "episodes", "seeds", "rate", "estimate", "low", "high", "interval"]
+                       "tick", "variance_tick", "cell", "is_clean", "episodes", "seeds", "rate", "estimate", "low", "high", "interval"]
 
 
 def curve_points(cells: pd.DataFrame, axes: dict[str, dict[str, AxisInfo]]) -> pd.DataFrame:
@@ -444,11 +444,13 @@ def _curve_row(protocol, task, method, mode, info: AxisInfo, side, x, x_clean, l
     if info.factor == "gaussian_noise" and info.params.get("modality") == "both":
         sig = noise_sigmas(level, "both")
         tick = f"{sig['vision']:g}/{sig['tactile']:g}"
+        variance_tick = f"{sig['vision'] ** 2:.3g}/{sig['tactile'] ** 2:.3g}"
     else:
         tick = f"{x:g}"
+        variance_tick = f"{x * x:.3g}" if info.factor == "gaussian_noise" else ""
     return {"protocol": protocol, "task": task, "method": method, MODE: mode, "axis": info.name, "side": side,
             "unit": info.unit, "x": x, "distance": abs(x - x_clean), "variance": variance, "tick": tick,
-            "cell": get("cell"), "is_clean": get("cell") == CLEAN, "episodes": get("episodes"),
+            "variance_tick": variance_tick, "cell": get("cell"), "is_clean": get("cell") == CLEAN, "episodes": get("episodes"),
             "seeds": get("seeds"), "rate": get("rate"), "estimate": get("estimate"), "low": get("low"),
             "high": get("high"), "interval": get("interval")}
 

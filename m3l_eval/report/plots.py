@@ -59,8 +59,10 @@ def plot_curves(points: pd.DataFrame, x: str = "x", title: str = "") -> plt.Figu
             ax.plot(rows[x], rows["estimate"], marker="o", ms=3.5, color=colour, label=series_label(method, mode))
             ax.fill_between(rows[x], rows["low"], rows["high"], color=colour, alpha=0.18, linewidth=0)
         ticks = data.drop_duplicates(x).sort_values(x)
-        if (ticks["tick"] != ticks[x].map(lambda v: f"{v:g}")).any():
-            ax.set_xticks(ticks[x], ticks["tick"], rotation=30, fontsize=7)
+        # Tick labels name the plotted quantity: variances on a variance axis (the levels are sigmas).
+        labels = ticks["variance_tick"] if x == "variance" else ticks["tick"]
+        if x == "variance" or (labels != ticks[x].map(lambda v: f"{v:g}")).any():
+            ax.set_xticks(ticks[x], labels, rotation=30, fontsize=7)
         ax.set_xlabel(x_label(data["unit"].iloc[0], x), fontsize=8)
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.02, 1.02)

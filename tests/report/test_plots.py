@@ -59,6 +59,9 @@ def test_curve_lines_and_bands_are_the_cell_estimates_and_intervals(analysis, x)
     # m3l has 2 seeds (bootstrap band), e2e one (Wilson band): the title says both.
     assert "two-level bootstrap" in fig._suptitle.get_text() and "Wilson" in fig._suptitle.get_text()
     assert ("variance" in ax.get_xlabel()) == (x == "variance") and "sigma" in ax.get_xlabel()
+    if x == "variance":  # the tick labels are the variances at their positions, not the levels' sigmas
+        ticks = [(float(t.get_position()[0]), t.get_text()) for t in ax.get_xticklabels()]
+        assert ticks and all(abs(float(text.split("/")[0]) - pos) < 1e-3 * max(pos, 1e-3) for pos, text in ticks)
     plots.plt.close(fig)
 
 
