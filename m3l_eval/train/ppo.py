@@ -192,6 +192,9 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             writer.writerow({k: row.get(k, "") for k in CURVE_FIELDS})
 
     losses: dict = {}
+    # The weights are those of `updated_at` env steps, except while an update is under way: an
+    # interrupt (Ctrl-C, SIGINT) outside an update saves them, so a resume loses no finished update.
+    updated_at, in_update = global_step, False
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
@@ -244,6 +247,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                 advantages[t] = last
             returns = advantages + values
 
+            in_update = True
             if device == "cpu":
                 torch.set_num_threads(threads)  # the envs wait during the update: use every core
             flat = {k: v.reshape(batch, *v.shape[2:]) for k, v in buffers.items()}
@@ -281,6 +285,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                         if key in aux_info:
                             stats[key].append(float(aux_info[key].detach()))
             losses = {k: float(np.mean(v)) for k, v in stats.items() if v}
+            updated_at, in_update = global_step, False
             elapsed = time.time() - start
             losses["steps_per_s"] = (global_step - first_step) / max(elapsed, 1e-9)
             if bar is not None:
@@ -300,6 +305,11 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                 if global_step - last_ckpt > 0:
                     save(global_step, losses)
                     last_ckpt = global_step
+    except KeyboardInterrupt:
+        if not in_update and updated_at > last_ckpt:
+            save(updated_at, losses)
+            log(f"interrupted: saved {out} at step {updated_at}; continue with --resume")
+        raise
     finally:
         envs.close()
         if bar is not None:

@@ -177,3 +177,33 @@ def test_model_card_command_reproduces_the_runs_config(m3l_run):
     assert command.startswith("m3l-eval train --task insertion --method m3l --seed 0 --preset cpu --steps 512")
     assert "--set rollout=256" in command and "--set stem_widths=8,16,16" in command
     assert "--set lr=" not in command  # unchanged values are left to the preset
+
+
+def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, monkeypatch):
+    import m3l_eval.train.ppo as ppo
+
+    real = ppo.make_vec_env
+    calls = {"steps": 0}
+
+    def interrupting(*args, **kwargs):
+        envs = real(*args, **kwargs)
+        step = envs.step
+
+        def counted(action):
+            calls["steps"] += 1
+            if calls["steps"] == 128 + 5:  # 5 steps into the second rollout (2 envs x 128 steps each)
+                raise KeyboardInterrupt
+            return step(action)
+
+        envs.step = counted
+        return envs
+
+    monkeypatch.setattr(ppo, "make_vec_env", interrupting)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
+    logs = []
+    with pytest.raises(KeyboardInterrupt):
+        train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
+    assert read_metadata(out)["env_steps"] == 256  # the first update's weights, not the half rollout after it
+    assert any("interrupted: saved" in line and "step 256" in line for line in logs)
