@@ -178,6 +178,7 @@ def plot_learning_curves(curves: pd.DataFrame, title: str = "", panels: str | No
             seeds = list(dict.fromkeys(rows["training_seed"]))
             for seed in seeds:
                 one = rows[rows["training_seed"] == seed].sort_values("env_steps")
+                one = one[pd.to_numeric(one["eval_success_rate"], errors="coerce").notna()]  # rows of evaluations
                 if len(seeds) == 1:
                     ax.plot(one["env_steps"], one["eval_success_rate"], color=colour, lw=1.8, label=method)
                     if one["eval_ci_low"].notna().all():

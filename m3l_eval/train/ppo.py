@@ -294,17 +294,19 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             if global_step - last_ckpt >= cfg.checkpoint_every or global_step >= cfg.total_steps:
                 save(global_step, losses)
                 last_ckpt = global_step
+            # One curve row per update (training episodes' success, losses); the evaluation columns
+            # only where an evaluation ran (every eval_every steps, and at the end).
+            evaluation = {}
             if global_step - max(last_eval, 0) >= cfg.eval_every or global_step >= cfg.total_steps:
                 evaluation = (evaluate_agent(agent, info, spec_task.name, cfg.eval_episodes, device)
                               if cfg.eval_episodes > 0 else {})
-                row = {"env_steps": global_step, "wall_time_s": wall_before + time.time() - start,
-                       "train_success_rate": np.mean(recent_success) if recent_success else "",
-                       "train_episodes": len(recent_success), **losses, **evaluation}
-                log_curve(row)
                 last_eval = global_step
                 if global_step - last_ckpt > 0:
                     save(global_step, losses)
                     last_ckpt = global_step
+            log_curve({"env_steps": global_step, "wall_time_s": wall_before + time.time() - start,
+                       "train_success_rate": np.mean(recent_success) if recent_success else "",
+                       "train_episodes": len(recent_success), **losses, **evaluation})
     except KeyboardInterrupt:
         if not in_update and updated_at > last_ckpt:
             save(updated_at, losses)

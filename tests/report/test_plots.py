@@ -100,6 +100,11 @@ def test_learning_curve_lines_are_the_csv_values():
                  "eval_ci_low": 0.1, "eval_ci_high": 0.3})
     rows.append({"task": "insertion", "method": "e2e", "training_seed": 0, "env_steps": 200, "eval_success_rate": 0.4,
                  "eval_ci_low": 0.3, "eval_ci_high": 0.5})
+    # A row per update between evaluations: training success only (as `m3l-eval train` writes them).
+    rows.append({"task": "insertion", "method": "e2e", "training_seed": 0, "env_steps": 100,
+                 "eval_success_rate": np.nan, "eval_ci_low": np.nan, "eval_ci_high": np.nan})
+    for row, train in zip(rows[-3:], [0.05, 0.6, 0.25]):
+        row["train_success_rate"] = train
     curves = pd.DataFrame(rows)
     fig = plots.plot_learning_curves(curves)
     lines = {line.get_label(): line for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
@@ -107,6 +112,9 @@ def test_learning_curve_lines_are_the_csv_values():
     assert np.allclose(lines["e2e"].get_ydata(), [0.2, 0.4]) and np.allclose(lines["e2e"].get_xdata(), [0, 200])
     _, lo, hi = _band_range(fig.axes[0], plots.method_colour("e2e"))
     assert np.allclose(lo, [0.1, 0.3]) and np.allclose(hi, [0.3, 0.5])
+    training = lines["e2e, training episodes (sampled)"]
+    assert np.allclose(training.get_xdata(), [0, 100, 200]) and np.allclose(training.get_ydata(), [0.05, 0.25, 0.6])
+    assert "m3l, training episodes (sampled)" not in lines  # no training column for m3l: no dashed line
     plots.plt.close(fig)
 
 
