@@ -97,10 +97,11 @@ def _cmd_train(args) -> int:
         raise UsageError(f"--out must end in .safetensors (checkpoints are safetensors files), got {out}")
     if out.exists() and not args.resume:
         raise UsageError(f"{out} exists; pass --resume to continue it or --out for a new file")
-    cfg = preset(args.preset, task, args.method, total_steps=args.steps, **_config_overrides(args.set))
+    overrides = _config_overrides(args.set)
+    cfg = preset(args.preset, task, args.method, total_steps=args.steps, **overrides)
     preset_name = args.preset
     if args.resume and out.is_file():
-        cfg, preset_name = _saved_train_config(out, cfg, args.steps)
+        cfg, preset_name = _saved_train_config(out, cfg, args.steps, overrides)
     if cfg.problem():
         raise UsageError(f"training config: {cfg.problem()}; mend the --set values")
     from m3l_eval.train.ppo import train
@@ -151,9 +152,10 @@ def _config_overrides(pairs: list[str]) -> dict:
     return out
 
 
-def _saved_train_config(out, current, steps):
+def _saved_train_config(out, current, steps, overrides: dict):
     """A resumed run keeps the hyper-parameters it started with, whatever the preset says today;
-    only `--steps` may extend it. Says which values differ from today's preset."""
+    `--steps` may extend it and `--set` change a value on purpose. Says which values differ from
+    today's preset."""
     from dataclasses import replace
 
     from m3l_eval.train.checkpoint import CheckpointError, read_metadata
@@ -164,7 +166,7 @@ def _saved_train_config(out, current, steps):
     except CheckpointError as err:
         raise UsageError(str(err)) from None
     cfg = TrainConfig.from_dict(saved)
-    cfg = replace(cfg, total_steps=steps if steps is not None else cfg.total_steps)
+    cfg = replace(cfg, total_steps=steps if steps is not None else cfg.total_steps, **overrides)
     changed = [f"{k} {v} (preset now {getattr(current, k)})" for k, v in cfg.to_dict().items()
                if k != "total_steps" and v != getattr(current, k)]
     if changed:

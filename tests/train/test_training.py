@@ -150,6 +150,9 @@ def test_cli_resume_keeps_the_runs_own_config_when_the_preset_changed(m3l_run, m
     assert (cfg.rollout, cfg.batch_size, cfg.dim, cfg.total_steps) == (256, 64, 32, 2048)  # saved, not today's cpu preset
     assert seen["preset_name"] == "custom"  # the saved run's (the fixture called train() with no preset)
     assert "resuming with the run's own config" in capsys.readouterr().err
+    assert main(["train", "--task", "insertion", "--method", "m3l", "--out", str(m3l_run), "--resume",
+                 "--set", "lr=1e-3"]) == 0
+    assert seen["cfg"].lr == 1e-3 and seen["cfg"].rollout == 256  # an explicit --set still applies on resume
 
 
 def test_train_set_overrides_one_value_and_rejects_bad_ones(tmp_path, monkeypatch, capsys):
