@@ -1,0 +1,72 @@
+"""Does a trained insertion policy's representation know where the hole is?
+
+Draws N in-domain resets (the hole offset varies over 5 x 5 cm), takes the first observation
+(repeated over the frame stack, as at a reset), and fits ridge regressions from three stages of
+the checkpoint's network to the hole's (x, y): the image stem's tokens, the encoder's image tokens,
+and the pooled features the policy head reads. Reports held-out R^2 and RMSE (mm) per axis. The
+hole has to be found to within ~4 mm (1.5 mm clearance + 3 mm chamfer) for the peg to go in.
+
+    python tools/insertion_probe.py training/insertion-m3l-s0.safetensors [--resets 800]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import m3l_eval.envs  # noqa: F401  (registers the tasks)
+from m3l_eval.train.checkpoint import load_agent, obs_to_torch
+
+
+def ridge_r2(X: np.ndarray, y: np.ndarray, n_train: int, lam: float = 1e-2):
+    mean, std = X[:n_train].mean(0), X[:n_train].std(0) + 1e-6
+    X = np.c_[(X - mean) / std, np.ones(len(X))]
+    a, b = X[:n_train], y[:n_train]
+    w = np.linalg.solve(a.T @ a + lam * n_train * np.eye(X.shape[1]), a.T @ b)
+    err = X[n_train:] @ w - y[n_train:]
+    return 1 - (err ** 2).mean(0) / y[n_train:].var(0), np.sqrt((err ** 2).mean(0))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--resets", type=int, default=800)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    agent, meta = load_agent(args.checkpoint, expect_task="insertion")
+    extractor = agent.extractor
+    if not hasattr(extractor, "mae"):
+        raise SystemExit(f"{args.checkpoint}: a {meta['method']} policy has no MAE encoder to probe")
+    keys, stack = meta["obs_spec"]["keys"], meta["obs_spec"]["frame_stack"]
+    env = gym.make("m3l_eval/Insertion-v0")
+    obs, holes = {k: [] for k in keys}, []
+    for i in range(args.resets):
+        o, info = env.reset(seed=50_000 + i)
+        for k in keys:
+            obs[k].append(np.repeat(o[k][None], stack, 0))
+        holes.append(info["factors"]["hole_offset"])
+    env.close()
+    holes = np.array(holes)
+    mae = extractor.mae
+    with torch.no_grad():
+        batch = obs_to_torch({k: np.stack(v) for k, v in obs.items()}, keys)
+        per = mae.cfg.grid ** 2
+        stages = {
+            "image stem tokens": mae.image_stem(mae.inputs(batch)[0]).flatten(1),
+            "encoder image tokens": mae.embed(batch, extractor.policy_modalities)[:, :per].flatten(1),
+            "pooled policy features": extractor(batch),
+        }
+    n_train = int(0.75 * args.resets)
+    print(f"{meta['method']} seed {meta['training_seed']} at {meta['env_steps']:,} steps; "
+          f"{n_train} resets to fit, {args.resets - n_train} held out")
+    for name, features in stages.items():
+        r2, rmse = ridge_r2(features.numpy(), holes, n_train)
+        print(f"  {name:24s} dim {features.shape[1]:5d}  R^2 x {r2[0]:.2f} y {r2[1]:.2f}  "
+              f"RMSE x {rmse[0] * 1e3:.1f} mm y {rmse[1] * 1e3:.1f} mm")
+
+
+if __name__ == "__main__":
+    main()
