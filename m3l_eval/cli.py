@@ -125,14 +125,15 @@ def _config_overrides(pairs: list[str]) -> dict:
 
     from m3l_eval.train.presets import TrainConfig
 
-    known = {f.name: f for f in fields(TrainConfig)}
+    known = [f.name for f in fields(TrainConfig) if f.name != "total_steps"]
+    defaults = TrainConfig()
     out = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
-        if not sep or key not in known or key == "total_steps":
+        if not sep or key not in known:
             raise UsageError(f"--set {pair!r}: expected KEY=VALUE with KEY one of "
-                             f"{', '.join(k for k in known if k != 'total_steps')} (total steps: --steps)")
-        default = getattr(TrainConfig(), key)
+                             f"{', '.join(known)} (total steps: --steps)")
+        default = getattr(defaults, key)
         try:
             if text.lower() == "none" and key == "mae_batch_size":
                 value = None

@@ -81,6 +81,18 @@ class DoorExpert:
 EXPERTS = {"insertion": InsertionExpert, "door": DoorExpert}
 
 
+def scripted_observations(env, task: str, steps: int):
+    """Yield the observations of up to `steps` steps of `task`'s expert on the freshly reset `env`
+    (zero actions for a task without one), stopping when the episode ends: frames for figures."""
+    expert = EXPERTS[task](env) if task in EXPERTS else None
+    for _ in range(steps):
+        action = expert() if expert is not None else np.zeros(env.action_space.shape, np.float32)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            return
+        yield obs
+
+
 @dataclass(frozen=True)
 class ExpertEpisode:
     seed: int

@@ -155,8 +155,7 @@ class MultimodalMAE(nn.Module):
         visible = self._visible_indices(b, tokens.device)
         encoded = self.encoder(torch.gather(tokens, 1, visible[..., None].expand(-1, -1, tokens.shape[-1])))
         dec_in = self.mask_token.expand(b, n, -1).clone()
-        projected = self.to_decoder(encoded)
-        dec_in = dec_in.to(projected.dtype).scatter(1, visible[..., None].expand(-1, -1, dec_in.shape[-1]), projected)
+        dec_in = dec_in.scatter(1, visible[..., None].expand(-1, -1, dec_in.shape[-1]), self.to_decoder(encoded))
         per = self.cfg.grid ** 2
         modality_ids = torch.arange(len(self.modalities), device=tokens.device).repeat_interleave(per)
         dec_in = dec_in + self.decoder_pos.repeat(len(self.modalities), 1) + self.decoder_modality_embed(modality_ids)

@@ -32,7 +32,7 @@ def observation_examples(protocol_text: str, protocol_name: str, task: str, cell
     many steps to take before the observation is shown (perturbations are applied from the reset on).
     """
     from m3l_eval.envs import get_task
-    from m3l_eval.envs.experts import EXPERTS
+    from m3l_eval.envs.experts import scripted_observations
     from m3l_eval.evaluate.frames import to_policy_units
 
     protocol = _protocol(protocol_text, protocol_name)
@@ -53,12 +53,7 @@ def observation_examples(protocol_text: str, protocol_name: str, task: str, cell
             seen = to_policy_units(obs, keys)
             for p in perturbations:
                 seen = p.first(seen)
-            expert = EXPERTS[spec.name](env) if spec.name in EXPERTS else None
-            for _ in range(steps):
-                action = expert() if expert is not None else np.zeros(env.action_space.shape, np.float32)
-                obs, _, terminated, truncated, _ = env.step(action)
-                if terminated or truncated:
-                    break
+            for obs in scripted_observations(env, spec.name, steps):
                 seen = to_policy_units(obs, keys)
                 for p in perturbations:
                     seen = p.apply(seen)

@@ -192,9 +192,9 @@ def plot_learning_curves(curves: pd.DataFrame, title: str = "", panels: str | No
                         label=f"{method} (mean of {len(seeds)} seeds)")
             # Between evaluations (few episodes, mean action), the training episodes' success with
             # sampled actions shows how fast each method learns: dashed, mean over seeds.
-            if "train_success_rate" in rows and pd.to_numeric(rows["train_success_rate"], errors="coerce").notna().any():
-                train = rows.assign(train_success_rate=pd.to_numeric(rows["train_success_rate"], errors="coerce"))
-                train = train.dropna(subset=["train_success_rate"])
+            train = (rows.assign(train_success_rate=pd.to_numeric(rows["train_success_rate"], errors="coerce"))
+                     .dropna(subset=["train_success_rate"]) if "train_success_rate" in rows else rows.iloc[:0])
+            if not train.empty:
                 per_seed = train.pivot_table(index="env_steps", columns="training_seed",
                                              values="train_success_rate").dropna()
                 ax.plot(per_seed.index, per_seed.mean(axis=1), color=colour, lw=1.2, ls="--",

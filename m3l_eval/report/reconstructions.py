@@ -23,7 +23,7 @@ def render_observations(task: str, keys, frame_stack: int, n: int, seed: int = 0
     import gymnasium as gym
 
     from m3l_eval.envs import get_task
-    from m3l_eval.envs.experts import EXPERTS
+    from m3l_eval.envs.experts import scripted_observations
     from m3l_eval.evaluate.frames import FrameStack, to_policy_units
 
     spec = get_task(task)
@@ -35,12 +35,7 @@ def render_observations(task: str, keys, frame_stack: int, n: int, seed: int = 0
             obs, _ = env.reset(seed=seed + i)
             stack = FrameStack(frame_stack)
             stacked = stack.reset(to_policy_units(obs, keys))
-            expert = EXPERTS[spec.name](env) if spec.name in EXPERTS else None
-            for _ in range(steps):
-                action = expert() if expert is not None else np.zeros(env.action_space.shape, np.float32)
-                obs, _, terminated, truncated, _ = env.step(action)
-                if terminated or truncated:
-                    break
+            for obs in scripted_observations(env, spec.name, steps):
                 stacked = stack.push(to_policy_units(obs, keys))
             batch.append(stacked)
     finally:

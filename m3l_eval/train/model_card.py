@@ -98,8 +98,8 @@ def _train_command(meta: dict) -> str:
     from m3l_eval.train.presets import PRESETS, TrainConfig, preset
 
     cfg = meta["train_config"]
-    name = cfg.get("preset", "cpu")
-    base = preset(name if name in PRESETS else "cpu", meta["task"], meta["method"]).to_dict()
+    name = cfg.get("preset") if cfg.get("preset") in PRESETS else "cpu"
+    base = preset(name, meta["task"], meta["method"]).to_dict()
     saved = TrainConfig.from_dict(cfg).to_dict()
     sets = []
     for key, value in saved.items():
@@ -107,7 +107,7 @@ def _train_command(meta: dict) -> str:
             text = ",".join(map(str, value)) if isinstance(value, (tuple, list)) else str(value)
             sets.append(f" --set {key}={text}")
     return (f"m3l-eval train --task {meta['task']} --method {meta['method']} --seed {meta['training_seed']} "
-            f"--preset {name if name in PRESETS else 'cpu'} --steps {meta['env_steps']}{''.join(sets)}")
+            f"--preset {name} --steps {meta['env_steps']}{''.join(sets)}")
 
 
 def _config_summary(cfg: dict) -> str:
