@@ -356,20 +356,48 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _curve_checkpoints(paths):
+    """Policies-table rows for checkpoints named on the command line (their metadata only, no
+    tensors), so learning-curve figures can draw runs that no sweep has evaluated, e.g. those still
+    training."""
+    import pandas as pd
+
+    from m3l_eval.train.checkpoint import CheckpointError, file_digest, read_metadata
+    from m3l_eval.report.learning import curve_path_for
+
+    rows = []
+    for path in paths:
+        try:
+            meta = read_metadata(path)
+        except CheckpointError as err:
+            raise UsageError(f"--curves: {err}") from None
+        if not curve_path_for(path).is_file():
+            raise UsageError(f"--curves: {path} has no learning curve {curve_path_for(path).name} beside it")
+        rows.append({"policy_digest": file_digest(path), "source": str(path), "task": meta["task"],
+                     "method": meta["method"], "training_seed": meta["training_seed"],
+                     "env_steps": meta["env_steps"], "metadata": "{}"})
+    return pd.DataFrame(rows, columns=["policy_digest", "source", "task", "method", "training_seed", "env_steps",
+                                       "metadata"])
+
+
 def _cmd_figures(args) -> int:
     import shlex
     from pathlib import Path
 
+    import pandas as pd
+
     from m3l_eval.report.build import read_store_frames
     from m3l_eval.report.paper import write_paper_figures
 
+    extra = _curve_checkpoints(args.curves or [])
     store = _open_existing_store(args.store)
     try:
         episodes, runs, policies = read_store_frames(store)
+        policies = pd.concat([policies, extra], ignore_index=True).drop_duplicates("policy_digest")
+        command = ["m3l-eval", "figures", "--store", str(args.store), "--out", str(args.out),
+                   *(["--no-render"] if args.no_render else []), *(["--curves", *args.curves] if args.curves else [])]
         result = write_paper_figures(Path(args.out), episodes, runs, policies, curve_dirs=_curve_dirs(args.store),
-                                     render=not args.no_render,
-                                     command=shlex.join(["m3l-eval", "figures", "--store", str(args.store), "--out",
-                                                         str(args.out), *(["--no-render"] if args.no_render else [])]))
+                                     render=not args.no_render, command=shlex.join(command))
     finally:
         store.close()
     print(f"{len(result.made)} figure(s) made, {len(result.skipped)} skipped; see {Path(args.out) / 'README.md'}")
@@ -527,6 +555,9 @@ def _add_report_commands(sub) -> None:
     figures.add_argument("--store", required=True, help="results store (SQLite) to read")
     figures.add_argument("--out", default="reports/paper", help="folder (default: %(default)s)")
     figures.add_argument("--no-render", action="store_true", help="skip figures that render the tasks (12b/c, 13)")
+    figures.add_argument("--curves", nargs="+", metavar="CHECKPOINT", default=None,
+                         help="also draw the learning curves (CURVE.csv beside each) of these checkpoints, "
+                              "e.g. runs still training that no sweep has evaluated")
     figures.set_defaults(func=_cmd_figures)
 
     regress = sub.add_parser("regress", help="CI gate: rerun a protocol and test each cell against a baseline")

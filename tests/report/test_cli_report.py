@@ -189,3 +189,42 @@ def test_sweep_with_out_writes_the_report(tmp_path, capsys):
     for name in ("success.csv", "README.md", "index.html", "tables/cells.csv", "figures/curves_mini_insertion.png",
                  "figures/examples_mini_insertion.png"):
         assert (out / name).is_file(), name
+
+
+def _tiny_checkpoint(path, method, seed, successes):
+    import pandas as pd
+
+    from m3l_eval.models import ModelSpec, get_method
+    from m3l_eval.train.checkpoint import save_checkpoint
+
+    spec = ModelSpec(method=method, action_dim=3, n_tactile=2, frame_stack=1, dim=16, depth=1, heads=2, mlp_dim=16,
+                     decoder_dim=16, decoder_depth=1, decoder_heads=2, decoder_mlp_dim=16, stem_widths=(4, 4, 4),
+                     grid=4, state_size=23, mask_ratio=0.95, tactile_weight=10.0)
+    save_checkpoint(path, get_method(method).build(spec), task="insertion", method=method, training_seed=seed,
+                    env_steps=200, train_config={}, model_spec=spec, obs_spec={"keys": ["image", "tactile"]})
+    pd.DataFrame({"env_steps": [0, 100, 200], "eval_success_rate": successes}).to_csv(
+        path.with_name(path.name.replace(".safetensors", ".curve.csv")), index=False)
+
+
+def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store, tmp_path, capsys):
+    runs = tmp_path / "training"
+    runs.mkdir()
+    _tiny_checkpoint(runs / "insertion-m3l-s2.safetensors", "m3l", 2, [0.0, 0.1, 0.3])
+    _tiny_checkpoint(runs / "insertion-e2e-s1.safetensors", "e2e", 1, [0.0, 0.05, 0.2])
+    out = tmp_path / "paper"
+    argv = ["figures", "--store", str(sim_store), "--out", str(out), "--no-render", "--curves",
+            str(runs / "insertion-m3l-s2.safetensors"), str(runs / "insertion-e2e-s1.safetensors")]
+    assert main(argv) == 0
+    assert "made fig10" in capsys.readouterr().out
+    drawn = (out / "fig10_insertion_learning_curves.csv").read_text()
+    assert "insertion-m3l-s2.safetensors" in drawn and "insertion-e2e-s1.safetensors" in drawn
+    assert "--curves" in (out / "README.md").read_text()  # the command that redraws it names them
+
+
+def test_figures_curves_refuses_a_file_that_is_no_checkpoint_in_one_line(sim_store, tmp_path, capsys):
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a checkpoint")
+    argv = ["figures", "--store", str(sim_store), "--out", str(tmp_path / "p"), "--no-render", "--curves", str(junk)]
+    assert main(argv) == 2
+    _one_line_error(capsys, "--curves:")
+    assert not (tmp_path / "p").exists()
