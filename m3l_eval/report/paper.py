@@ -39,6 +39,14 @@ class PaperResult:
     skipped: list[str] = field(default_factory=list)
 
 
+def _runs_drawn(rows: pd.DataFrame) -> str:
+    """Which runs a learning-curve figure draws and how far each got, so a curve that stops early
+    (a run still training) reads as such."""
+    last = rows.groupby("source")["env_steps"].max()
+    return " Runs drawn (last logged env step): " + "; ".join(
+        f"{Path(source).name} ({int(steps):,})" for source, steps in sorted(last.items())) + "."
+
+
 def _missing_methods(present, wanted) -> str:
     absent = [m for m in wanted if m not in set(present)]
     return f" (no data for {', '.join(absent)})" if absent else ""
@@ -75,7 +83,7 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
         rows = rows[rows["method"].isin(("m3l",) + FIG10_BASELINES)]
         fig = plots.plot_learning_curves(rows, title="Fig. 10: tactile insertion, M3L vs baselines")
         writer.figure(fig, "fig10_insertion_learning_curves", rows, "Fig. 10: insertion learning curves"
-                      + _missing_methods(rows["method"], FIG10_BASELINES), "paper")
+                      + _missing_methods(rows["method"], FIG10_BASELINES) + "." + _runs_drawn(rows), "paper")
         made("fig10")
 
     # Fig. 11
@@ -88,7 +96,7 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
         rows = rows[rows["task"].isin(tasks)]
         fig = plots.plot_learning_curves(rows, title="Fig. 11: M3L vs touch-only MAE", panels="task")
         writer.figure(fig, "fig11_m3l_vs_touch_learning_curves", rows,
-                      f"Fig. 11: learning curves, M3L vs touch-mae ({', '.join(tasks)})", "paper")
+                      f"Fig. 11: learning curves, M3L vs touch-mae ({', '.join(tasks)})." + _runs_drawn(rows), "paper")
         made("fig11")
 
     # Fig. 12

@@ -218,7 +218,9 @@ def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store
     assert "made fig10" in capsys.readouterr().out
     drawn = (out / "fig10_insertion_learning_curves.csv").read_text()
     assert "insertion-m3l-s2.safetensors" in drawn and "insertion-e2e-s1.safetensors" in drawn
-    assert "--curves" in (out / "README.md").read_text()  # the command that redraws it names them
+    readme = (out / "README.md").read_text()
+    assert "--curves" in readme  # the command that redraws it names them
+    assert "insertion-m3l-s2.safetensors (200)" in readme  # and the caption how far each run got
 
 
 def test_figures_curves_refuses_a_file_that_is_no_checkpoint_in_one_line(sim_store, tmp_path, capsys):
