@@ -25,6 +25,7 @@ from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import load_agent, obs_to_torch, save_checkpoint
+from m3l_eval.train.interrupts import HeldInterrupt
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
@@ -193,8 +194,10 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
 
     losses: dict = {}
     # The weights are those of `updated_at` env steps, except while an update is under way: an
-    # interrupt (Ctrl-C, SIGINT) outside an update saves them, so a resume loses no finished update.
+    # interrupt (Ctrl-C, SIGINT) saves them, so a resume loses no finished update; one that arrives
+    # during an update is held until the update ends (`HeldInterrupt`).
     updated_at, in_update = global_step, False
+    held = HeldInterrupt(log)
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
@@ -248,6 +251,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             returns = advantages + values
 
             in_update = True
+            held.hold()
             if device == "cpu":
                 torch.set_num_threads(threads)  # the envs wait during the update: use every core
             flat = {k: v.reshape(batch, *v.shape[2:]) for k, v in buffers.items()}
@@ -286,6 +290,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                             stats[key].append(float(aux_info[key].detach()))
             losses = {k: float(np.mean(v)) for k, v in stats.items() if v}
             updated_at, in_update = global_step, False
+            held.release()
             elapsed = time.time() - start
             losses["steps_per_s"] = (global_step - first_step) / max(elapsed, 1e-9)
             if bar is not None:
@@ -311,8 +316,12 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         if not in_update and updated_at > last_ckpt:
             save(updated_at, losses)
             log(f"interrupted: saved {out} at step {updated_at}; continue with --resume")
+        elif in_update:
+            kept = f"{out} stays at step {last_ckpt}; continue with --resume" if out.exists() else "nothing saved"
+            log(f"interrupted during an update: {kept}")
         raise
     finally:
+        held.restore()
         envs.close()
         if bar is not None:
             bar.close()

@@ -210,3 +210,30 @@ def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, m
         train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
     assert read_metadata(out)["env_steps"] == 256  # the first update's weights, not the half rollout after it
     assert any("interrupted: saved" in line and "step 256" in line for line in logs)
+
+
+def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(tmp_path, monkeypatch):
+    import signal
+
+    import torch
+
+    real = torch.nn.utils.clip_grad_norm_
+    calls = {"n": 0}
+
+    def interrupting(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 4 + 1:  # the second update's first minibatch (256 / 64 = 4 per update, 1 epoch)
+            signal.raise_signal(signal.SIGINT)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", interrupting)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9, epochs=1)
+    logs = []
+    with pytest.raises(KeyboardInterrupt):
+        train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
+    assert calls["n"] == 8  # the second update ran all its 4 minibatches after the interrupt
+    assert read_metadata(out)["env_steps"] == 512  # and its weights were saved
+    assert any("finishing this update" in line for line in logs)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is back to normal
