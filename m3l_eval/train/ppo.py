@@ -197,7 +197,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     # interrupt (Ctrl-C, SIGINT) saves them, so a resume loses no finished update; one that arrives
     # during an update is held until the update ends (`HeldInterrupt`).
     updated_at, in_update = global_step, False
-    held = HeldInterrupt(log)
+    held, ran_to_the_end = HeldInterrupt(log), False
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
@@ -312,6 +312,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             log_curve({"env_steps": global_step, "wall_time_s": wall_before + time.time() - start,
                        "train_success_rate": np.mean(recent_success) if recent_success else "",
                        "train_episodes": len(recent_success), **losses, **evaluation})
+        ran_to_the_end = True
     except KeyboardInterrupt:
         if not in_update and updated_at > last_ckpt:
             save(updated_at, losses)
@@ -322,7 +323,9 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         raise
     finally:
         held.restore()
-        envs.close()
+        # Interrupted mid-step, the workers' replies may be half read: waiting for them hung for
+        # good (seen after a SIGINT in a rollout), so stop the workers instead.
+        envs.close(terminate=not ran_to_the_end)
         if bar is not None:
             bar.close()
     return paths["checkpoint"]
