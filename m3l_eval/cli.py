@@ -371,13 +371,13 @@ def _curve_checkpoints(paths):
             meta = read_metadata(path)
         except CheckpointError as err:
             raise UsageError(f"--curves: {err}") from None
-        if not curve_path_for(path).is_file():
-            raise UsageError(f"--curves: {path} has no learning curve {curve_path_for(path).name} beside it")
+        curve = curve_path_for(path)
+        if not curve.is_file():
+            raise UsageError(f"--curves: {path} has no learning curve {curve.name} beside it")
         rows.append({"policy_digest": file_digest(path), "source": str(path), "task": meta["task"],
                      "method": meta["method"], "training_seed": meta["training_seed"],
                      "env_steps": meta["env_steps"], "metadata": "{}"})
-    return pd.DataFrame(rows, columns=["policy_digest", "source", "task", "method", "training_seed", "env_steps",
-                                       "metadata"])
+    return pd.DataFrame(rows)  # the store's policies columns; concatenated onto them by name
 
 
 def _cmd_figures(args) -> int:
