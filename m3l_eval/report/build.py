@@ -380,7 +380,8 @@ def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> No
         fig = plots.plot_learning_curves(rows, title=f"{task}: evaluation success during training")
         writer.figure(fig, f"learning_curves_{slug(task)}", rows,
                       f"Learning curves on {task} from the checkpoints' curve CSVs; thin = one training seed, thick "
-                      f"= mean over seeds at shared steps; a single seed's band is its evaluation interval",
+                      f"= mean over seeds at shared steps; a single seed's band is its evaluation interval; runs "
+                      f"of one method with different hyper-parameters (named in the legend) are separate groups",
                       "learning")
 
 

@@ -1,13 +1,22 @@
 """Learning curves: the `<stem>.curve.csv` written beside each checkpoint, found from the store's
-`policies.source` (paths as they were given to the sweep)."""
+`policies.source` (paths as they were given to the sweep).
+
+Runs of one method are averaged as training seeds only when they were trained alike: each curve row
+carries a ``variant``, the hyper-parameters in which its run differs from the other runs of its task
+and method (empty when they all agree), read from the checkpoint's metadata."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
 
 CURVE_COLUMNS = ["env_steps", "eval_success_rate", "eval_ci_low", "eval_ci_high"]
+# Train-config entries that say how long a run goes and how often it is evaluated or saved, not how it
+# learns: runs that differ only in these are seeds of one configuration.
+BOOKKEEPING = frozenset({"total_steps", "checkpoint_every", "eval_every", "eval_episodes", "preset"})
+UNKNOWN_CONFIG = "hyper-parameters unread"
 
 
 def curve_path_for(source: str) -> Path:
@@ -30,7 +39,7 @@ def _locate(source: str, base_dirs) -> Path | None:
 def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFrame, list[str]]:
     """All learning-curve rows of the store's checkpoint policies, and a note per checkpoint without
     a readable curve CSV. Built-in policies (expert, random) have none and are not mentioned."""
-    frames, missing = [], []
+    frames, missing, configs = [], [], {}
     for row in policies.itertuples():
         source = str(row.source)
         if not source.endswith(".safetensors"):
@@ -53,10 +62,46 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
         curve = curve.assign(task=row.task, method=row.method, training_seed=int(row.training_seed),
                              policy_digest=row.policy_digest, source=source, curve_csv=str(path))
         frames.append(curve)
-    columns = ["task", "method", "training_seed", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]
+        configs[source] = _hyperparameters(path.with_name(Path(source).name))
+    columns = ["task", "method", "training_seed", "variant", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=columns), missing
     frame = pd.concat(frames, ignore_index=True)
+    frame["variant"] = _variants(frame, configs)
     for column in CURVE_COLUMNS:
         frame[column] = pd.to_numeric(frame[column], errors="coerce")
     return frame[columns + [c for c in frame.columns if c not in columns]], missing
+
+
+def _hyperparameters(checkpoint: Path) -> dict | None:
+    """The checkpoint's train config without its bookkeeping entries; None when it cannot be read."""
+    from m3l_eval.train.checkpoint import CheckpointError, read_metadata
+
+    try:
+        config = read_metadata(checkpoint)["train_config"]
+    except (CheckpointError, KeyError, TypeError, ValueError):
+        return None
+    return {k: v for k, v in config.items() if k not in BOOKKEEPING}
+
+
+def _format(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else json.dumps(value) if isinstance(value, (list, dict)) \
+        else str(value)
+
+
+def _variants(frame: pd.DataFrame, configs: dict) -> pd.Series:
+    """Per row, the hyper-parameters (``key=value, ...``) in which its run differs from the other runs
+    of its task and method; "" where they all agree, and UNKNOWN_CONFIG for a run whose config was
+    not readable beside runs whose configs were."""
+    labels = {}
+    for _, rows in frame.groupby(["task", "method"], sort=False):
+        sources = list(dict.fromkeys(rows["source"]))
+        known = {s: configs.get(s) for s in sources if configs.get(s) is not None}
+        if len(known) < len(sources) and known:
+            labels.update({s: UNKNOWN_CONFIG for s in sources if s not in known})
+        keys = sorted({k for c in known.values() for k in c})
+        differing = [k for k in keys if len({json.dumps(c.get(k), sort_keys=True) for c in known.values()}) > 1]
+        for s, config in known.items():
+            labels[s] = ", ".join(f"{k}={_format(config.get(k))}" for k in differing)
+        labels.update({s: "" for s in sources if s not in labels})
+    return frame["source"].map(labels)

@@ -40,11 +40,14 @@ class PaperResult:
 
 
 def _runs_drawn(rows: pd.DataFrame) -> str:
-    """Which runs a learning-curve figure draws and how far each got, so a curve that stops early
-    (a run still training) reads as such."""
-    last = rows.groupby("source")["env_steps"].max()
+    """Which runs a learning-curve figure draws, how far each got, and the hyper-parameters in which
+    it differs from its method's other runs, so a curve that stops early (a run still training) or a
+    second configuration reads as such."""
+    variants = rows["variant"].fillna("") if "variant" in rows else pd.Series("", index=rows.index)
+    last = rows.assign(variant=variants).groupby(["source", "variant"])["env_steps"].max()
     return " Runs drawn (last logged env step): " + "; ".join(
-        f"{Path(source).name} ({int(steps):,})" for source, steps in sorted(last.items())) + "."
+        f"{Path(source).name} ({int(steps):,}{', ' + variant if variant else ''})"
+        for (source, variant), steps in sorted(last.items())) + "."
 
 
 def _missing_methods(present, wanted) -> str:

@@ -165,50 +165,72 @@ def plot_learning_curves(curves: pd.DataFrame, title: str = "", panels: str | No
     the training episodes' success (sampled actions), when the curve CSV has it.
 
     ``curves``: rows of the checkpoints' curve CSVs with columns task, method, training_seed,
-    env_steps, eval_success_rate, eval_ci_low, eval_ci_high. ``panels`` names a column to split
-    panels by (e.g. "task").
+    env_steps, eval_success_rate, eval_ci_low, eval_ci_high, and optionally ``variant`` (the
+    hyper-parameters in which a run differs from the method's other runs): runs of one method but
+    different variants are drawn as separate groups, never averaged as seeds. ``panels`` names a
+    column to split panels by (e.g. "task").
     """
     keys = list(dict.fromkeys(curves[panels])) if panels else [None]
     fig, axs = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.4), squeeze=False)
     for ax, key in zip(axs[0], keys):
         data = curves if key is None else curves[curves[panels] == key]
+        data = data.assign(variant=data["variant"].fillna("").astype(str)) if "variant" in data \
+            else data.assign(variant="")
         for method in sorted_methods(data["method"]):
-            rows = data[data["method"] == method]
-            colour = method_colour(method)
-            seeds = list(dict.fromkeys(rows["training_seed"]))
-            for seed in seeds:
-                one = rows[rows["training_seed"] == seed].sort_values("env_steps")
-                one = one[pd.to_numeric(one["eval_success_rate"], errors="coerce").notna()]  # rows of evaluations
-                if len(seeds) == 1:
-                    ax.plot(one["env_steps"], one["eval_success_rate"], color=colour, lw=1.8, label=method)
-                    if one["eval_ci_low"].notna().all():
-                        ax.fill_between(one["env_steps"], one["eval_ci_low"], one["eval_ci_high"], color=colour,
-                                        alpha=0.18, linewidth=0)
-                else:
-                    ax.plot(one["env_steps"], one["eval_success_rate"], color=colour, lw=0.7, alpha=0.45)
-            if len(seeds) > 1:
-                mean = mean_learning_curve(rows)
-                ax.plot(mean["env_steps"], mean["eval_success_rate"], color=colour, lw=2.0,
-                        label=f"{method} (mean of {len(seeds)} seeds)")
-            # Between evaluations (few episodes, mean action), the training episodes' success with
-            # sampled actions shows how fast each method learns: dashed, mean over seeds.
-            train = (rows.assign(train_success_rate=pd.to_numeric(rows["train_success_rate"], errors="coerce"))
-                     .dropna(subset=["train_success_rate"]) if "train_success_rate" in rows else rows.iloc[:0])
-            if not train.empty:
-                per_seed = train.pivot_table(index="env_steps", columns="training_seed",
-                                             values="train_success_rate").dropna()
-                ax.plot(per_seed.index, per_seed.mean(axis=1), color=colour, lw=1.2, ls="--",
-                        label=f"{method}, training episodes (sampled)")
+            for index, variant in enumerate(sorted(set(data.loc[data["method"] == method, "variant"]))):
+                rows = data[(data["method"] == method) & (data["variant"] == variant)]
+                _draw_learning_group(ax, rows, method, f"{method} ({variant})" if variant else method,
+                                     marker=LEARNING_MARKERS[index % len(LEARNING_MARKERS)] if variant else None)
         ax.set_xlabel("env steps")
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
         if key is not None:
             ax.set_title(str(key), fontsize=10)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
+    for ax in axs[0]:
+        # Many groups would hide the curves: their legend goes beside the axes, placed after the
+        # layout so the axes keep their size (the saved figure's tight bounding box takes it in).
+        if len(ax.get_legend_handles_labels()[1]) > 6:
+            ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+        else:
+            ax.legend(fontsize=7)
     return fig
+
+
+# Runs of one method with different hyper-parameters share the method's colour; markers tell them apart.
+LEARNING_MARKERS = ("o", "s", "^", "D", "v", "P")
+
+
+def _draw_learning_group(ax, rows: pd.DataFrame, method: str, label: str, marker: str | None) -> None:
+    """One method's runs of one configuration: seeds thin and their mean thick, or one seed with its band."""
+    colour = method_colour(method)
+    style = {"marker": marker, "markersize": 3.5} if marker else {}
+    seeds = list(dict.fromkeys(rows["training_seed"]))
+    for seed in seeds:
+        one = rows[rows["training_seed"] == seed].sort_values("env_steps")
+        one = one[pd.to_numeric(one["eval_success_rate"], errors="coerce").notna()]  # rows of evaluations
+        if len(seeds) == 1:
+            ax.plot(one["env_steps"], one["eval_success_rate"], color=colour, lw=1.8, label=label, **style)
+            if one["eval_ci_low"].notna().all():
+                ax.fill_between(one["env_steps"], one["eval_ci_low"], one["eval_ci_high"], color=colour,
+                                alpha=0.18, linewidth=0)
+        else:
+            ax.plot(one["env_steps"], one["eval_success_rate"], color=colour, lw=0.7, alpha=0.45)
+    if len(seeds) > 1:
+        mean = mean_learning_curve(rows)
+        ax.plot(mean["env_steps"], mean["eval_success_rate"], color=colour, lw=2.0,
+                label=f"{label} (mean of {len(seeds)} seeds)", **style)
+    # Between evaluations (few episodes, mean action), the training episodes' success with sampled
+    # actions shows how fast each method learns: dashed, mean over seeds.
+    train = (rows.assign(train_success_rate=pd.to_numeric(rows["train_success_rate"], errors="coerce"))
+             .dropna(subset=["train_success_rate"]) if "train_success_rate" in rows else rows.iloc[:0])
+    if not train.empty:
+        per_seed = train.pivot_table(index="env_steps", columns="training_seed", values="train_success_rate").dropna()
+        sparse = {**style, "markevery": max(1, len(per_seed) // 8)} if marker else {}
+        ax.plot(per_seed.index, per_seed.mean(axis=1), color=colour, lw=1.2, ls="--",
+                label=f"{label}, training episodes (sampled)", **sparse)
 
 
 def mean_learning_curve(rows: pd.DataFrame) -> pd.DataFrame:

@@ -3,6 +3,7 @@
 import json
 import re
 
+import pandas as pd
 import pytest
 
 from m3l_eval.cli import main
@@ -191,7 +192,7 @@ def test_sweep_with_out_writes_the_report(tmp_path, capsys):
         assert (out / name).is_file(), name
 
 
-def _tiny_checkpoint(path, method, seed, successes):
+def _tiny_checkpoint(path, method, seed, successes, train_config=None):
     import pandas as pd
 
     from m3l_eval.models import ModelSpec, get_method
@@ -201,7 +202,7 @@ def _tiny_checkpoint(path, method, seed, successes):
                      decoder_dim=16, decoder_depth=1, decoder_heads=2, decoder_mlp_dim=16, stem_widths=(4, 4, 4),
                      grid=4, state_size=23, mask_ratio=0.95, tactile_weight=10.0)
     save_checkpoint(path, get_method(method).build(spec), task="insertion", method=method, training_seed=seed,
-                    env_steps=200, train_config={}, model_spec=spec, obs_spec={"keys": ["image", "tactile"]})
+                    env_steps=200, train_config=train_config or {}, model_spec=spec, obs_spec={"keys": ["image", "tactile"]})
     pd.DataFrame({"env_steps": [0, 100, 200], "eval_success_rate": successes}).to_csv(
         path.with_name(path.name.replace(".safetensors", ".curve.csv")), index=False)
 
@@ -221,6 +222,26 @@ def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store
     readme = (out / "README.md").read_text()
     assert "--curves" in readme  # the command that redraws it names them
     assert "insertion-m3l-s2.safetensors (200)" in readme  # and the caption how far each run got
+
+
+def test_figures_keep_runs_of_different_hyperparameters_apart(sim_store, tmp_path):
+    runs = tmp_path / "training"
+    runs.mkdir()
+    base = {"lr": 3e-4, "batch_size": 128, "total_steps": 1_000_000, "preset": "cpu"}
+    configs = {0: base, 1: {**base, "total_steps": 2_000_000}, 2: {**base, "lr": 1e-3}}  # steps: bookkeeping
+    for seed, config in configs.items():
+        _tiny_checkpoint(runs / f"insertion-m3l-s{seed}.safetensors", "m3l", seed, [0.0, 0.1, 0.3], config)
+    _tiny_checkpoint(runs / "insertion-e2e-s0.safetensors", "e2e", 0, [0.0, 0.05, 0.2], base)
+    out = tmp_path / "paper"
+    assert main(["figures", "--store", str(sim_store), "--out", str(out), "--no-render", "--curves",
+                 *map(str, sorted(runs.glob("*.safetensors")))]) == 0
+    drawn = pd.read_csv(out / "fig10_insertion_learning_curves.csv", keep_default_na=False)
+    variant = drawn.drop_duplicates("source").set_index("source")["variant"]
+    assert variant[str(runs / "insertion-m3l-s0.safetensors")] == variant[str(runs / "insertion-m3l-s1.safetensors")] \
+        == "lr=0.0003"
+    assert variant[str(runs / "insertion-m3l-s2.safetensors")] == "lr=0.001"
+    assert variant[str(runs / "insertion-e2e-s0.safetensors")] == ""  # the method's only run: nothing to tell apart
+    assert "insertion-m3l-s2.safetensors (200, lr=0.001)" in (out / "README.md").read_text()
 
 
 def test_figures_curves_refuses_a_file_that_is_no_checkpoint_in_one_line(sim_store, tmp_path, capsys):

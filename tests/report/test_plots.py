@@ -118,6 +118,20 @@ def test_learning_curve_lines_are_the_csv_values():
     plots.plt.close(fig)
 
 
+def test_runs_of_one_method_with_different_hyperparameters_are_not_averaged_as_seeds():
+    rows = [{"task": "insertion", "method": "m3l", "training_seed": seed, "variant": variant, "env_steps": step,
+             "eval_success_rate": rate, "eval_ci_low": np.nan, "eval_ci_high": np.nan}
+            for seed, variant, rates in ((0, "lr=0.001", [0.0, 0.6]), (1, "lr=0.001", [0.2, 0.8]),
+                                         (2, "lr=0.0003", [0.0, 0.1]))
+            for step, rate in zip([0, 100], rates)]
+    fig = plots.plot_learning_curves(pd.DataFrame(rows))
+    labels = {line.get_label(): line for line in fig.axes[0].get_lines() if not line.get_label().startswith("_")}
+    assert set(labels) == {"m3l (lr=0.001) (mean of 2 seeds)", "m3l (lr=0.0003)"}
+    assert np.allclose(labels["m3l (lr=0.001) (mean of 2 seeds)"].get_ydata(), [0.1, 0.7])  # not (0.6+0.8+0.1)/3
+    assert np.allclose(labels["m3l (lr=0.0003)"].get_ydata(), [0.0, 0.1])
+    plots.plt.close(fig)
+
+
 def test_tactile_arrows_are_shear_and_their_colour_is_pressure():
     rng = np.random.default_rng(0)
     sensor = rng.normal(size=(3, 32, 32))
