@@ -11,7 +11,7 @@ tokens, unmasked.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 from torch import nn
@@ -23,10 +23,11 @@ from m3l_eval.models.transformer import Transformer
 IMAGE_SIZE, TACTILE_SIZE = 64, 32
 
 
-@dataclass(frozen=True)
-class MAEConfig:
-    use_image: bool = True
-    n_tactile: int = 2  # tactile sensors (0: vision only)
+@dataclass(frozen=True, kw_only=True)
+class MAEArchitecture:
+    """The MAE's sizes and objective, declared once: the module's config (MAEConfig), a checkpoint's
+    rebuild recipe (ModelSpec) and a training preset (TrainConfig) all extend it. Defaults: the paper's."""
+
     frame_stack: int = 4
     dim: int = 256
     depth: int = 4
@@ -40,6 +41,18 @@ class MAEConfig:
     mask_ratio: float = 0.95
     tactile_weight: float = 10.0
     grid: int = GRID  # tokens per side per modality
+
+    def architecture(self) -> dict:
+        """This object's MAEArchitecture values, to build another of the family from."""
+        values = {f.name: getattr(self, f.name) for f in fields(MAEArchitecture)}
+        values["stem_widths"] = tuple(values["stem_widths"])  # a list after a JSON round trip
+        return values
+
+
+@dataclass(frozen=True, kw_only=True)
+class MAEConfig(MAEArchitecture):
+    use_image: bool = True
+    n_tactile: int = 2  # tactile sensors (0: vision only)
 
     @property
     def image_patch(self) -> int:

@@ -7,32 +7,20 @@ from dataclasses import dataclass
 from typing import Callable
 
 from m3l_eval.models.agent import Agent, MAEExtractor, Qi2023Extractor, StateExtractor
-from m3l_eval.models.mae import MAEConfig, MultimodalMAE
+from m3l_eval.models.mae import MAEArchitecture, MAEConfig, MultimodalMAE
 
 
-@dataclass(frozen=True)
-class ModelSpec:
-    """Everything needed to rebuild an agent: stored in each checkpoint's metadata."""
+@dataclass(frozen=True, kw_only=True)
+class ModelSpec(MAEArchitecture):
+    """Everything needed to rebuild an agent: stored in each checkpoint's metadata (the MAE's sizes
+    come from MAEArchitecture)."""
 
     method: str
     action_dim: int
     n_tactile: int
-    frame_stack: int
-    dim: int
-    depth: int
-    heads: int
-    mlp_dim: int
-    decoder_dim: int
-    decoder_depth: int
-    decoder_heads: int
-    decoder_mlp_dim: int
-    stem_widths: tuple[int, int, int]
-    mask_ratio: float
-    tactile_weight: float
     state_size: int = 0
     log_std_init: float = 0.0
     hidden: tuple[int, int] = (256, 256)
-    grid: int = 8
     encoder: dict | None = None  # the frozen method's ViT config (its weights live in the checkpoint)
 
 
@@ -46,12 +34,8 @@ class Method:
 
 
 def _mae(spec: ModelSpec, use_image: bool, use_touch: bool) -> MultimodalMAE:
-    return MultimodalMAE(MAEConfig(
-        use_image=use_image, n_tactile=spec.n_tactile if use_touch else 0, frame_stack=spec.frame_stack,
-        dim=spec.dim, depth=spec.depth, heads=spec.heads, mlp_dim=spec.mlp_dim, decoder_dim=spec.decoder_dim,
-        decoder_depth=spec.decoder_depth, decoder_heads=spec.decoder_heads, decoder_mlp_dim=spec.decoder_mlp_dim,
-        stem_widths=tuple(spec.stem_widths), mask_ratio=spec.mask_ratio, tactile_weight=spec.tactile_weight,
-        grid=spec.grid))
+    return MultimodalMAE(MAEConfig(use_image=use_image, n_tactile=spec.n_tactile if use_touch else 0,
+                                   **spec.architecture()))
 
 
 def _mae_agent(use_image: bool, use_touch: bool, policy_image_only: bool = False, train_mae: bool = True):

@@ -56,12 +56,8 @@ def paths_for(out: Path) -> dict[str, Path]:
 
 def model_spec(method: str, cfg: TrainConfig, action_dim: int, n_tactile: int, state_size: int,
                encoder: dict | None = None) -> ModelSpec:
-    return ModelSpec(method=method, action_dim=action_dim, n_tactile=n_tactile, frame_stack=cfg.frame_stack,
-                     dim=cfg.dim, depth=cfg.depth, heads=cfg.heads, mlp_dim=cfg.mlp_dim, decoder_dim=cfg.decoder_dim,
-                     decoder_depth=cfg.decoder_depth, decoder_heads=cfg.decoder_heads,
-                     decoder_mlp_dim=cfg.decoder_mlp_dim, stem_widths=cfg.stem_widths, mask_ratio=cfg.mask_ratio,
-                     tactile_weight=cfg.tactile_weight, state_size=state_size, log_std_init=cfg.log_std_init,
-                     grid=cfg.grid, encoder=encoder)
+    return ModelSpec(method=method, action_dim=action_dim, n_tactile=n_tactile, state_size=state_size,
+                     log_std_init=cfg.log_std_init, encoder=encoder, **cfg.architecture())
 
 
 def resolve_device(device: str) -> str:

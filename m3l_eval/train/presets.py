@@ -6,9 +6,13 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 
+from m3l_eval.models.mae import MAEArchitecture
 
-@dataclass(frozen=True)
-class TrainConfig:
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig(MAEArchitecture):
+    """A run's values: PPO's and the training loop's here, the model's sizes from MAEArchitecture."""
+
     # PPO
     n_envs: int = 8
     rollout: int = 32768  # env steps per update, over all envs
@@ -23,20 +27,7 @@ class TrainConfig:
     max_grad_norm: float = 0.5
     norm_reward: bool = True
     total_steps: int = 3_000_000
-    frame_stack: int = 4
-    # model
-    dim: int = 256
-    depth: int = 4
-    heads: int = 4
-    mlp_dim: int = 512
-    decoder_dim: int = 256
-    decoder_depth: int = 3
-    decoder_heads: int = 4
-    decoder_mlp_dim: int = 1024
-    stem_widths: tuple[int, int, int] = (32, 64, 128)
-    grid: int = 8
-    mask_ratio: float = 0.95
-    tactile_weight: float = 10.0
+    # model, beyond the MAE's sizes
     mae_batch_size: int | None = None  # None: the MAE loss on the whole PPO minibatch (the paper's)
     log_std_init: float = 0.0
     # bookkeeping

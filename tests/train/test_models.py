@@ -50,7 +50,7 @@ def test_mae_loss_falls_on_a_fixed_batch():
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
 
 
@@ -64,6 +64,23 @@ def test_every_method_builds_and_acts_on_a_batch(method):
     assert torch.allclose(logprob, logprob2, atol=1e-5)
     assert (float(aux) > 0) == METHODS[method].mae_loss
     assert agent.act_mean(obs).abs().max() < 0.1  # the small initial policy head
+
+
+def test_a_presets_model_sizes_reach_the_built_mae():
+    """The MAE's sizes are declared once (MAEArchitecture): a preset's values, with one changed by
+    `--set`, reach the checkpoint's ModelSpec and the module that is built from it."""
+    from dataclasses import fields, replace
+
+    from m3l_eval.models.mae import MAEArchitecture
+    from m3l_eval.train.ppo import model_spec
+    from m3l_eval.train.presets import PRESETS
+
+    cfg = replace(PRESETS["cpu"], dim=32, heads=4, grid=8, tactile_weight=3.0, stem_widths=(8, 8, 16))
+    spec = model_spec("m3l", cfg, action_dim=3, n_tactile=2, state_size=0)
+    built = get_method("m3l").build(spec).extractor.mae.cfg
+    assert spec.architecture() == built.architecture() == cfg.architecture()
+    assert set(cfg.architecture()) == {f.name for f in fields(MAEArchitecture)}
+    assert (built.dim, built.grid, built.tactile_weight, built.stem_widths) == (32, 8, 3.0, (8, 8, 16))
 
 
 def test_vision_policy_ignores_touch_and_m3l_does_not():
