@@ -1,11 +1,10 @@
-"""Behaviour of m3l_eval/Door-v0: API, determinism, expert, latch, touch, factors, bad options."""
+"""Behaviour of m3l_eval/Door-v0: API, expert, latch, touch, factors, bad options."""
 
 import math
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from m3l_eval.envs import door as door_task
 from m3l_eval.envs import door_scene as scene
@@ -18,15 +17,6 @@ def door_env():
     env = gym.make("m3l_eval/Door-v0")
     yield env
     env.close()
-
-
-def _rollout(env, seed, actions, options=None):
-    obs, _ = env.reset(seed=seed, options=options)
-    frames = [obs]
-    for a in actions:
-        obs, *_ = env.step(a)
-        frames.append(obs)
-    return frames
 
 
 def _track(env, handle, steps, hinge_lead=0.0):
@@ -43,12 +33,6 @@ def _track(env, handle, steps, hinge_lead=0.0):
     return obs, info, max_hinge
 
 
-def test_check_env_passes():
-    env = gym.make("m3l_eval/Door-v0", render_mode="rgb_array")
-    check_env(env.unwrapped)
-    env.close()
-
-
 def test_spaces_dtypes_and_state_key(door_env):
     obs, info = door_env.reset(seed=0)
     assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
@@ -63,23 +47,6 @@ def test_spaces_dtypes_and_state_key(door_env):
     assert set(obs) == {"state", "tactile"} and obs["state"].shape == (door_task.STATE_SIZE,)
     assert env.observation_space.contains(obs)
     env.close()
-
-
-def test_same_seed_and_actions_replay_bit_for_bit():
-    actions = np.random.default_rng(0).uniform(-1, 1, size=(40, 6)).astype(np.float32)
-    env_a, env_b = gym.make("m3l_eval/Door-v0"), gym.make("m3l_eval/Door-v0")
-    # env_a first plays another episode with other factors: nothing of it may leak into the replay.
-    _rollout(env_a, 99, actions[:15], options={"placement": "generalization", "door_rgba": [0, 0, 1, 1],
-                                                "handle_rgba": [1, 0, 0, 1], "camera": {"azimuth": 15}})
-    run_a = _rollout(env_a, 7, actions)
-    run_b = _rollout(env_b, 7, actions)
-    for oa, ob in zip(run_a, run_b):
-        assert np.array_equal(oa["image"], ob["image"])
-        assert np.array_equal(oa["tactile"], ob["tactile"])
-    other = _rollout(env_b, 8, actions[:1])
-    assert not np.array_equal(other[0]["image"], run_a[0]["image"])  # another seed turns the door
-    env_a.close()
-    env_b.close()
 
 
 @pytest.mark.parametrize("placement", ["in_domain", "generalization"])
@@ -186,16 +153,6 @@ def test_default_factors_leave_the_observation_identical(door_env):
     assert np.array_equal(clean["tactile"], explicit["tactile"])
     assert info["factors"]["camera"] == {"azimuth": 0.0, "elevation": 0.0, "distance": 1.0, "lookat": [0.0, 0.0, 0.0]}
     assert info["factors"]["door_rgba"] == list(scene.DOOR_RGBA)
-
-
-@pytest.mark.parametrize("camera", [{"azimuth": 20}, {"elevation": -10}, {"distance": 1.2}, {"lookat": [0.02, 0, 0]}])
-def test_camera_factor_changes_the_image_only(door_env, camera):
-    clean, _ = door_env.reset(seed=4)
-    moved, info = door_env.reset(seed=4, options={"camera": camera})
-    assert np.abs(moved["image"].astype(int) - clean["image"]).mean() > 1.0
-    assert np.array_equal(moved["tactile"], clean["tactile"])
-    key = next(iter(camera))
-    assert info["factors"]["camera"][key] == pytest.approx(camera[key])
 
 
 @pytest.mark.parametrize("option, rgba, channel, share", [

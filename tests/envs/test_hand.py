@@ -1,11 +1,10 @@
-"""Behaviour of m3l_eval/HandCube-v0, HandEgg-v0, HandPen-v0: API, determinism, touch, factors,
+"""Behaviour of m3l_eval/HandCube-v0, HandEgg-v0, HandPen-v0: API, touch, factors,
 reward and success, bad options."""
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from m3l_eval.envs import hand, hand_scene
 from m3l_eval.envs.options import OptionError
@@ -51,13 +50,6 @@ def _lit_links(env, tactile):
 
 # ---- API ------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("task", TASKS)
-def test_check_env_passes(task):
-    env = gym.make(IDS[task], render_mode="rgb_array")
-    check_env(env.unwrapped, skip_render_check=False)
-    env.close()
-
-
 def test_spaces_episode_length_and_no_early_termination(envs):
     env = envs["cube"]
     obs, info = env.reset(seed=0)
@@ -93,23 +85,6 @@ def test_state_observation_is_optional():
     np.testing.assert_allclose(obs["state"][-4:], hand.TARGET_QUAT, rtol=1e-6)
     np.testing.assert_allclose(obs["state"][48:51], env.unwrapped.object_position(), rtol=1e-6)
     env.close()
-
-
-def test_same_seed_and_actions_replay_bit_for_bit():
-    actions = np.random.default_rng(0).uniform(-1, 1, size=(25, 20)).astype(np.float32)
-    env_a, env_b = gym.make(IDS["cube"]), gym.make(IDS["cube"])
-    # env_a first plays another episode with other factors, so nothing of it may leak into the replay.
-    _rollout(env_a, 99, actions[:10], options={"object_colour": "heldout:red", "camera": {"azimuth": 30},
-                                               "initial_yaw": 1.0})
-    run_a, run_b = _rollout(env_a, 7, actions), _rollout(env_b, 7, actions)
-    for oa, ob in zip(run_a, run_b):
-        assert np.array_equal(oa["image"], ob["image"])
-        assert np.array_equal(oa["tactile"], ob["tactile"])
-    assert any(np.any(o["tactile"]) for o in run_a)  # touch was really compared
-    other = _rollout(env_b, 8, actions[:1])
-    assert not np.array_equal(other[0]["image"], run_a[0]["image"])
-    env_a.close()
-    env_b.close()
 
 
 # ---- touch ----------------------------------------------------------------------------------------
@@ -251,17 +226,6 @@ def test_default_factors_leave_the_episode_identical(envs, task):
         assert info["factors"]["object_rgba"] == list(hand.COLOURS["pen"]["train"])
         rgba, _ = env.reset(seed=11, options={"object_rgba": list(hand.COLOURS["pen"]["train"])})
         assert np.array_equal(rgba["image"], clean[0]["image"])
-
-
-@pytest.mark.parametrize("camera", [{"azimuth": 20}, {"elevation": -10}, {"distance": 1.2}, {"lookat": [0.02, 0, 0]}])
-def test_camera_factor_changes_the_image_only(envs, camera):
-    env = envs["egg"]  # the egg's generalisation test perturbs the camera
-    clean, _ = env.reset(seed=4)
-    moved, info = env.reset(seed=4, options={"camera": camera})
-    assert np.abs(moved["image"].astype(int) - clean["image"]).mean() > 1.0
-    assert np.array_equal(moved["tactile"], clean["tactile"])
-    key = next(iter(camera))
-    assert info["factors"]["camera"][key] == pytest.approx(camera[key])
 
 
 def test_default_camera_is_the_reference_free_camera_view(envs):

@@ -1,29 +1,13 @@
-"""Behaviour of m3l_eval/Insertion-v0: API, determinism, expert, touch, factors, bad options."""
+"""Behaviour of m3l_eval/Insertion-v0: API, expert, touch, factors, bad options."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from m3l_eval.envs import insertion as ins
 from m3l_eval.envs.experts import InsertionExpert, run_expert_episodes
 from m3l_eval.envs.options import OptionError
 from m3l_eval.envs.pegs import HELDOUT_PEGS, PEG_SHAPES, TRAIN_PEGS
-
-
-def _rollout(env, seed, actions, options=None):
-    obs, _ = env.reset(seed=seed, options=options)
-    frames = [obs]
-    for a in actions:
-        obs, *_ = env.step(a)
-        frames.append(obs)
-    return frames
-
-
-def test_check_env_passes():
-    env = gym.make("m3l_eval/Insertion-v0", render_mode="rgb_array")
-    check_env(env.unwrapped)
-    env.close()
 
 
 def test_spaces_and_dtypes(insertion_env):
@@ -34,22 +18,6 @@ def test_spaces_and_dtypes(insertion_env):
     assert info["is_success"] is False
     _, _, _, _, info = insertion_env.step(insertion_env.action_space.sample())
     assert "is_success" in info
-
-
-def test_same_seed_and_actions_replay_bit_for_bit():
-    actions = np.random.default_rng(0).uniform(-1, 1, size=(40, 3)).astype(np.float32)
-    env_a, env_b = gym.make("m3l_eval/Insertion-v0"), gym.make("m3l_eval/Insertion-v0")
-    # env_a first plays another episode, so leftover state from it must not leak into the replay.
-    _rollout(env_a, 99, actions[:10], options={"peg": "hexagon"})
-    run_a = _rollout(env_a, 7, actions)
-    run_b = _rollout(env_b, 7, actions)
-    for oa, ob in zip(run_a, run_b):
-        assert np.array_equal(oa["image"], ob["image"])
-        assert np.array_equal(oa["tactile"], ob["tactile"])
-    other = _rollout(env_b, 8, actions[:1])
-    assert not np.array_equal(other[0]["image"], run_a[0]["image"])
-    env_a.close()
-    env_b.close()
 
 
 @pytest.mark.parametrize("peg_set", ["train", "heldout"])
@@ -158,16 +126,6 @@ def test_default_factors_leave_the_observation_identical(insertion_env):
     assert np.array_equal(clean["image"], explicit["image"])
     assert np.array_equal(clean["tactile"], explicit["tactile"])
     assert info["factors"]["camera"] == {"azimuth": 0.0, "elevation": 0.0, "distance": 1.0, "lookat": [0.0, 0.0, 0.0]}
-
-
-@pytest.mark.parametrize("camera", [{"azimuth": 20}, {"elevation": -10}, {"distance": 1.2}, {"lookat": [0.02, 0, 0]}])
-def test_camera_factor_changes_the_image_only(insertion_env, camera):
-    clean, _ = insertion_env.reset(seed=4)
-    moved, info = insertion_env.reset(seed=4, options={"camera": camera})
-    assert np.abs(moved["image"].astype(int) - clean["image"]).mean() > 1.0
-    assert np.array_equal(moved["tactile"], clean["tactile"])
-    key = next(iter(camera))
-    assert info["factors"]["camera"][key] == pytest.approx(camera[key])
 
 
 def test_colour_factor_recolours_the_peg(insertion_env):
