@@ -1,10 +1,13 @@
 """Does a trained insertion policy's representation know where the hole is?
 
 Draws N in-domain resets (the hole offset varies over 5 x 5 cm), takes the first observation
-(repeated over the frame stack, as at a reset), and fits ridge regressions from three stages of
-the checkpoint's network to the hole's (x, y): the image stem's tokens, the encoder's image tokens,
-and the pooled features the policy head reads. Reports held-out R^2 and RMSE (mm) per axis. The
-hole has to be found to within ~4 mm (1.5 mm clearance + 3 mm chamfer) for the peg to go in.
+(repeated over the frame stack, as at a reset), and fits ridge regressions to the hole's (x, y)
+from the image's pixels themselves (what a linear read of the input gets) and from stages of the
+checkpoint's network: the image stem's tokens, the encoder's image tokens,
+the pooled features the policy head reads, and the policy's mean action itself (its x, y targets,
+an affine fit: how much of the hole the policy acts on). Reports held-out R^2 and RMSE (mm) per
+axis, and the policy's action standard deviation. The hole has to be found to within ~4 mm
+(1.5 mm clearance + 3 mm chamfer) for the peg to go in.
 
     python tools/insertion_probe.py training/insertion-m3l-s0.safetensors [--resets 800]
 """
@@ -22,11 +25,16 @@ from m3l_eval.train.checkpoint import load_agent, obs_to_torch
 
 
 def ridge_r2(X: np.ndarray, y: np.ndarray, n_train: int, lam: float = 1e-2):
-    mean, std = X[:n_train].mean(0), X[:n_train].std(0) + 1e-6
-    X = np.c_[(X - mean) / std, np.ones(len(X))]
-    a, b = X[:n_train], y[:n_train]
+    """Held-out R^2 and RMSE per column of y, of a ridge fit on the first n_train rows (standardised
+    features, an unpenalised intercept)."""
+    mean, std = X[:n_train].mean(0), X[:n_train].std(0)
+    # Features (nearly) constant on the fitted resets carry nothing; standardised, they would blow up
+    # on the held-out ones (dead ReLU channels of an e2e stem did: R^2 -2e4).
+    live = std > 1e-3 * std.max()
+    X = (X[:, live] - mean[live]) / std[live]
+    a, b, b_mean = X[:n_train], y[:n_train] - y[:n_train].mean(0), y[:n_train].mean(0)
     w = np.linalg.solve(a.T @ a + lam * n_train * np.eye(X.shape[1]), a.T @ b)
-    err = X[n_train:] @ w - y[n_train:]
+    err = X[n_train:] @ w + b_mean - y[n_train:]
     return 1 - (err ** 2).mean(0) / y[n_train:].var(0), np.sqrt((err ** 2).mean(0))
 
 
@@ -54,10 +62,13 @@ def main() -> None:
     with torch.no_grad():
         batch = obs_to_torch({k: np.stack(v) for k, v in obs.items()}, keys)
         per = mae.cfg.grid ** 2
+        image = batch["image"][:, -1].float()  # (B, 64, 64, 3), the latest frame
         stages = {
+            "image pixels (32x32 rgb)": image.reshape(-1, 32, 2, 32, 2, 3).mean((2, 4)).flatten(1),
             "image stem tokens": mae.image_stem(mae.inputs(batch)[0]).flatten(1),
             "encoder image tokens": mae.embed(batch, extractor.policy_modalities)[:, :per].flatten(1),
             "pooled policy features": extractor(batch),
+            "mean action x, y": agent.act_mean(batch)[:, :2],
         }
     n_train = int(0.75 * args.resets)
     print(f"{meta['method']} seed {meta['training_seed']} at {meta['env_steps']:,} steps; "
@@ -66,6 +77,8 @@ def main() -> None:
         r2, rmse = ridge_r2(features.numpy(), holes, n_train)
         print(f"  {name:24s} dim {features.shape[1]:5d}  R^2 x {r2[0]:.2f} y {r2[1]:.2f}  "
               f"RMSE x {rmse[0] * 1e3:.1f} mm y {rmse[1] * 1e3:.1f} mm")
+    std = agent.actor_logstd.detach().exp().flatten().numpy()
+    print(f"  action std (policy units, [-1, 1] per axis): {', '.join(f'{v:.3f}' for v in std)}")
 
 
 if __name__ == "__main__":
