@@ -88,7 +88,10 @@ def latex_table(frame: pd.DataFrame, caption: str, label: str) -> str:
         return latex_escape(text)
 
     align = "l" * min(3, len(frame.columns)) + "r" * max(0, len(frame.columns) - 3)
-    lines = [r"\begin{table}[t]", r"\centering", r"\small", rf"\caption{{{latex_escape(caption)}}}",
+    # The file says what it needs, so a paper that \input's it fails with a hint rather than a bare
+    # "Undefined control sequence \toprule".
+    lines = [r"% m3l-eval table: needs \usepackage{booktabs} (\toprule, \midrule, \bottomrule)",
+             r"\begin{table}[t]", r"\centering", r"\small", rf"\caption{{{latex_escape(caption)}}}",
              rf"\label{{{label}}}", rf"\begin{{tabular}}{{{align}}}", r"\toprule",
              " & ".join(latex_escape(c) for c in frame.columns) + r" \\", r"\midrule"]
     for row in frame.itertuples(index=False):
