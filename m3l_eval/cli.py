@@ -193,6 +193,27 @@ def _cmd_card(args) -> int:
     return 0
 
 
+def _cmd_runs(args) -> int:
+    from pathlib import Path
+
+    from m3l_eval.report.render import markdown_table
+    from m3l_eval.report.runs import run_table
+    from m3l_eval.train.checkpoint import CheckpointError
+
+    paths = args.checkpoint or sorted(p for p in Path("training").glob("*.safetensors")
+                                      if not p.name.endswith(".train-state.safetensors"))
+    if not paths:
+        raise UsageError("no checkpoints named and none in ./training; name them: m3l-eval runs PATH.safetensors ...")
+    if args.window < 1:
+        raise UsageError(f"--window must be at least 1, got {args.window}")
+    try:
+        table = run_table(paths, window=args.window)
+    except CheckpointError as err:
+        raise UsageError(str(err)) from None
+    print(table.to_csv(index=False) if args.csv else markdown_table(table), end="\n" if not args.csv else "")
+    return 0
+
+
 SWEEPS = {  # command -> shipped protocol
     "noise": "noise.toml",
     "constant-vision": "constant_vision.toml",
@@ -638,6 +659,14 @@ def build_parser() -> argparse.ArgumentParser:
     card.add_argument("policy", nargs="+", help="checkpoint file(s)")
     card.add_argument("--episodes", type=int, default=100, help="in-domain episodes (default: 100)")
     card.set_defaults(func=_cmd_card)
+
+    runs = sub.add_parser("runs", help="where training runs stand: steps, evaluations, training-episode success, "
+                                       "what differs between runs (metadata and curve CSVs only)")
+    runs.add_argument("checkpoint", nargs="*", help="checkpoint file(s) (default: training/*.safetensors)")
+    runs.add_argument("--window", type=int, default=10,
+                      help="curve rows (one per update) averaged for the training-episode success (default: 10)")
+    runs.add_argument("--csv", action="store_true", help="CSV instead of a Markdown table")
+    runs.set_defaults(func=_cmd_runs)
 
     for command, protocol_file in SWEEPS.items():
         sweep = sub.add_parser(command, aliases=ALIASES.get(command, []),

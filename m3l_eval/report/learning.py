@@ -62,18 +62,18 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
         curve = curve.assign(task=row.task, method=row.method, training_seed=int(row.training_seed),
                              policy_digest=row.policy_digest, source=source, curve_csv=str(path))
         frames.append(curve)
-        configs[source] = _hyperparameters(path.with_name(Path(source).name))
+        configs[source] = hyperparameters(path.with_name(Path(source).name))
     columns = ["task", "method", "training_seed", "variant", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=columns), missing
     frame = pd.concat(frames, ignore_index=True)
-    frame["variant"] = _variants(frame, configs)
+    frame["variant"] = variants(frame, configs)
     for column in CURVE_COLUMNS:
         frame[column] = pd.to_numeric(frame[column], errors="coerce")
     return frame[columns + [c for c in frame.columns if c not in columns]], missing
 
 
-def _hyperparameters(checkpoint: Path) -> dict | None:
+def hyperparameters(checkpoint: Path) -> dict | None:
     """The checkpoint's train config without its bookkeeping entries; None when it cannot be read."""
     from m3l_eval.train.checkpoint import CheckpointError, read_metadata
 
@@ -89,7 +89,7 @@ def _format(value) -> str:
         else str(value)
 
 
-def _variants(frame: pd.DataFrame, configs: dict) -> pd.Series:
+def variants(frame: pd.DataFrame, configs: dict) -> pd.Series:
     """Per row, the hyper-parameters (``key=value, ...``) in which its run differs from the other runs
     of its task and method; "" where they all agree, and UNKNOWN_CONFIG for a run whose config was
     not readable beside runs whose configs were."""

@@ -1,5 +1,6 @@
 """The report, figures, regress and plan commands end to end: outputs, exit codes 0 / 1 / 2."""
 
+import io
 import json
 import re
 
@@ -242,6 +243,32 @@ def test_figures_keep_runs_of_different_hyperparameters_apart(sim_store, tmp_pat
     assert variant[str(runs / "insertion-m3l-s2.safetensors")] == "lr=0.001"
     assert variant[str(runs / "insertion-e2e-s0.safetensors")] == ""  # the method's only run: nothing to tell apart
     assert "insertion-m3l-s2.safetensors (200, lr=0.001)" in (out / "README.md").read_text()
+
+
+def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys):
+    runs = tmp_path / "training"
+    runs.mkdir()
+    _tiny_checkpoint(runs / "insertion-m3l-s0.safetensors", "m3l", 0, [0.0, 0.1, 0.3], {"lr": 3e-4})
+    _tiny_checkpoint(runs / "insertion-m3l-s1.safetensors", "m3l", 1, [0.0, 0.1, 0.3], {"lr": 1e-3})
+    # s1's curve as a live run leaves it: evaluations of 20 episodes, training rows between them,
+    # and rows past the checkpoint's step (200), which --resume would not continue from.
+    pd.DataFrame({"env_steps": [0, 100, 150, 200, 250, 300], "eval_success_rate": [0.0, 0.25, None, 0.1, None, 0.9],
+                  "eval_episodes": [20, 20, None, 20, None, 20], "train_success_rate": [0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
+                  "entropy": [4.0, 3.5, 3.2, 3.0, 2.9, 2.8]}).to_csv(runs / "insertion-m3l-s1.curve.csv", index=False)
+    assert main(["runs", "--csv", "--window", "2", *map(str, sorted(runs.glob("*.safetensors")))]) == 0
+    table = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str).set_index("run")
+    s1 = table.loc["insertion-m3l-s1"]
+    assert (s1["last evaluation"], s1["best evaluation"]) == ("2/20 at 200", "5/20 at 100")  # not the 0.9 at 300
+    assert s1["training episodes"] == "25%" and s1["entropy"] == "3.00"  # rows 150 and 200
+    assert s1["differs in"] == "lr=0.001" and table.loc["insertion-m3l-s0", "differs in"] == "lr=0.0003"
+    assert table.loc["insertion-m3l-s0", "training episodes"] == ""  # its curve has no training column
+
+
+def test_runs_refuses_a_file_that_is_no_checkpoint_in_one_line(tmp_path, capsys):
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a checkpoint")
+    assert main(["runs", str(junk)]) == 2
+    _one_line_error(capsys, "junk.safetensors")
 
 
 def test_figures_curves_refuses_a_file_that_is_no_checkpoint_in_one_line(sim_store, tmp_path, capsys):

@@ -1,0 +1,76 @@
+"""`m3l-eval runs`: where training runs stand, one row per checkpoint, from its metadata and the
+learning-curve CSV beside it (no tensors are loaded, so it is quick on runs still training).
+
+A live run appends curve rows after each update but writes its checkpoint only every K steps; rows
+past the checkpoint's step are left out, so each row describes the file that `--resume` would
+continue from.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from m3l_eval.report.learning import curve_path_for, hyperparameters, variants
+
+COLUMNS = ["run", "task", "method", "seed", "env steps", "wall time", "steps/s", "last evaluation",
+           "best evaluation", "training episodes", "entropy", "differs in"]
+
+
+def _numeric(curve: pd.DataFrame, column: str) -> pd.Series:
+    return pd.to_numeric(curve[column], errors="coerce") if column in curve else pd.Series(dtype=float)
+
+
+def _evaluation(rate: float, episodes: float, step: float) -> str:
+    k = round(rate * episodes) if episodes == episodes else None  # NaN episodes: an older curve
+    return (f"{k}/{int(episodes)}" if k is not None else f"{rate:.0%}") + f" at {int(step):,}"
+
+
+def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> dict:
+    out = {"last evaluation": "", "best evaluation": "", "training episodes": "", "entropy": ""}
+    if curve is None or "env_steps" not in curve:
+        return out
+    curve = curve[pd.to_numeric(curve["env_steps"], errors="coerce") <= env_steps]
+    rate, episodes = _numeric(curve, "eval_success_rate"), _numeric(curve, "eval_episodes")
+    evals = curve.assign(rate=rate, episodes=episodes.reindex(curve.index)).dropna(subset=["rate"])
+    if not evals.empty:
+        last, best = evals.iloc[-1], evals.loc[evals["rate"].idxmax()]
+        out["last evaluation"] = _evaluation(last["rate"], last["episodes"], last["env_steps"])
+        out["best evaluation"] = _evaluation(best["rate"], best["episodes"], best["env_steps"])
+    train = _numeric(curve, "train_success_rate").dropna().tail(window)
+    if not train.empty:
+        out["training episodes"] = f"{train.mean():.0%}"
+    entropy = _numeric(curve, "entropy").dropna()
+    if not entropy.empty:
+        out["entropy"] = f"{entropy.iloc[-1]:.2f}"
+    return out
+
+
+def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
+    """One row per checkpoint. ``training episodes``: the mean of the last ``window`` logged
+    training-episode success rates (sampled actions, each over the last 100 episodes); ``differs
+    in``: the hyper-parameters in which a run differs from the other runs of its task and method.
+    Raises CheckpointError for a file that is not a policy checkpoint."""
+    from m3l_eval.train.checkpoint import read_metadata
+
+    rows, configs = [], {}
+    for path in map(Path, checkpoints):
+        meta = read_metadata(path)
+        curve_file = curve_path_for(str(path))
+        try:
+            curve = pd.read_csv(curve_file) if curve_file.is_file() else None
+        except (OSError, ValueError, pd.errors.ParserError):
+            curve = None
+        wall = float(meta["wall_time_s"])
+        rows.append({"run": path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name,
+                     "task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
+                     "env steps": f"{meta['env_steps']:,}", "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
+                     "steps/s": f"{meta['env_steps'] / wall:.0f}" if wall > 0 else "",
+                     **_curve_summary(curve, meta["env_steps"], window), "source": str(path)})
+        configs[str(path)] = hyperparameters(path)
+    if not rows:
+        return pd.DataFrame(columns=COLUMNS)
+    frame = pd.DataFrame(rows)
+    frame["differs in"] = variants(frame, configs)
+    return frame.sort_values(["task", "method", "seed", "run"])[COLUMNS].reset_index(drop=True)
