@@ -83,7 +83,10 @@ class _Writer:
     def figure(self, fig, name: str, data: pd.DataFrame, caption: str, section: str) -> None:
         for ext in ("png", "pdf"):
             path = self.out / self.figures_dir / f"{name}.{ext}"
-            fig.savefig(path, dpi=130 if ext == "png" else None, bbox_inches="tight")
+            # No creation date in the PDF: the same data redraws to the same bytes, so a committed
+            # report changes only where its numbers do.
+            fig.savefig(path, dpi=130 if ext == "png" else None, bbox_inches="tight",
+                        metadata={"CreationDate": None} if ext == "pdf" else None)
             self.result.files.append(path)
         plots.plt.close(fig)
         self.csv(f"{self.figures_dir}/{name}.csv", data)
