@@ -91,8 +91,8 @@ def _format(value) -> str:
 
 def variants(frame: pd.DataFrame, configs: dict) -> pd.Series:
     """Per row, the hyper-parameters (``key=value, ...``) in which its run differs from the other runs
-    of its task and method; "" where they all agree, and UNKNOWN_CONFIG for a run whose config was
-    not readable beside runs whose configs were."""
+    of its task and method; "" where they all agree (or none of their configs could be read), and
+    UNKNOWN_CONFIG for a run whose config was not readable beside runs whose configs were."""
     labels = {}
     for _, rows in frame.groupby(["task", "method"], sort=False):
         sources = list(dict.fromkeys(rows["source"]))

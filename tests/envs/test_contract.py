@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from rollouts import rollout
 
 # Each task's id, and factors for the episode played before a replay: every kind the task has, so
 # that none of them may leak into the next episode.
@@ -27,15 +28,6 @@ def task_env(request):
     env = gym.make(TASKS[request.param][0])
     yield env
     env.close()
-
-
-def rollout(env, seed, actions, options=None):
-    obs, _ = env.reset(seed=seed, options=options)
-    frames = [obs]
-    for a in actions:
-        obs, *_ = env.step(a)
-        frames.append(obs)
-    return frames
 
 
 @pytest.mark.parametrize("task", list(TASKS))

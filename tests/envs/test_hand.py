@@ -5,6 +5,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from rollouts import rollout
 
 from m3l_eval.envs import hand, hand_scene
 from m3l_eval.envs.options import OptionError
@@ -19,15 +20,6 @@ def envs():
     yield made
     for env in made.values():
         env.close()
-
-
-def _rollout(env, seed, actions, options=None):
-    obs, _ = env.reset(seed=seed, options=options)
-    frames = [obs]
-    for a in actions:
-        obs, *_ = env.step(a)
-        frames.append(obs)
-    return frames
 
 
 def _links_in_contact(env, penetrating_only=False):
@@ -214,9 +206,9 @@ def test_closing_the_fingers_on_the_object_lights_the_fingers_that_touch_it(envs
 def test_default_factors_leave_the_episode_identical(envs, task):
     env = envs[task]
     actions = np.random.default_rng(1).uniform(-1, 1, size=(3, 20)).astype(np.float32)
-    clean = _rollout(env, 11, actions)
+    clean = rollout(env, 11, actions)
     yaw = env.unwrapped._factors["initial_yaw"]
-    explicit = _rollout(env, 11, actions, options={
+    explicit = rollout(env, 11, actions, options={
         "camera": {"azimuth": 0.0, "elevation": 0.0, "distance": 1.0, "lookat": [0, 0, 0]},
         "object_colour": "train", "initial_yaw": yaw})
     for a, b in zip(clean, explicit):
