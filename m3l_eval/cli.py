@@ -210,7 +210,7 @@ def _cmd_runs(args) -> int:
         table = run_table(paths, window=args.window)
     except CheckpointError as err:
         raise UsageError(str(err)) from None
-    print(table.to_csv(index=False) if args.csv else markdown_table(table), end="\n" if not args.csv else "")
+    print(table.to_csv(index=False).rstrip("\n") if args.csv else markdown_table(table))
     return 0
 
 

@@ -62,7 +62,7 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
         curve = curve.assign(task=row.task, method=row.method, training_seed=int(row.training_seed),
                              policy_digest=row.policy_digest, source=source, curve_csv=str(path))
         frames.append(curve)
-        configs[source] = hyperparameters(path.with_name(Path(source).name))
+        configs[source] = _read_hyperparameters(path.with_name(Path(source).name))
     columns = ["task", "method", "training_seed", "variant", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=columns), missing
@@ -73,15 +73,19 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
     return frame[columns + [c for c in frame.columns if c not in columns]], missing
 
 
-def hyperparameters(checkpoint: Path) -> dict | None:
-    """The checkpoint's train config without its bookkeeping entries; None when it cannot be read."""
+def hyperparameters(train_config: dict) -> dict:
+    """A train config without its bookkeeping entries: the values that decide how a run learns."""
+    return {k: v for k, v in train_config.items() if k not in BOOKKEEPING}
+
+
+def _read_hyperparameters(checkpoint: Path) -> dict | None:
+    """The checkpoint's hyperparameters(); None when its metadata cannot be read."""
     from m3l_eval.train.checkpoint import CheckpointError, read_metadata
 
     try:
-        config = read_metadata(checkpoint)["train_config"]
+        return hyperparameters(read_metadata(checkpoint)["train_config"])
     except (CheckpointError, KeyError, TypeError, ValueError):
         return None
-    return {k: v for k, v in config.items() if k not in BOOKKEEPING}
 
 
 def _format(value) -> str:

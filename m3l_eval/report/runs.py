@@ -68,7 +68,7 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
                      "env steps": f"{meta['env_steps']:,}", "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
                      "steps/s": f"{meta['env_steps'] / wall:.0f}" if wall > 0 else "",
                      **_curve_summary(curve, meta["env_steps"], window), "source": str(path)})
-        configs[str(path)] = hyperparameters(path)
+        configs[str(path)] = hyperparameters(meta["train_config"])  # the metadata already read
     if not rows:
         return pd.DataFrame(columns=COLUMNS)
     frame = pd.DataFrame(rows)
