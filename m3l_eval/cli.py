@@ -104,6 +104,10 @@ def _cmd_train(args) -> int:
         cfg, preset_name = _saved_train_config(out, cfg, args.steps, overrides)
     if cfg.problem():
         raise UsageError(f"training config: {cfg.problem()}; mend the --set values")
+    method_readouts = get_method(args.method).readouts
+    if cfg.readout not in method_readouts:
+        raise UsageError(f"--method {args.method} offers readout {', '.join(method_readouts)} only, "
+                         f"got readout={cfg.readout}; drop the --set readout value")
     from m3l_eval.train.ppo import train
 
     from m3l_eval.models.frozen import FrozenEncoderError
@@ -145,6 +149,8 @@ def _config_overrides(pairs: list[str]) -> dict:
                 value = tuple(int(x) for x in text.strip("()[]").split(","))
             elif isinstance(default, float):
                 value = float(text)
+            elif isinstance(default, str):
+                value = text
             else:
                 value = int(text)
         except ValueError:

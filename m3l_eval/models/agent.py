@@ -16,20 +16,33 @@ from m3l_eval.models.tokens import GRID, ImageStem, image_channels_first, layer_
 from m3l_eval.models.transformer import Transformer
 
 
+READOUTS = ("mean", "flatten")
+
+
+def read_out(tokens: torch.Tensor, readout: str) -> torch.Tensor:
+    """(B, N, dim) tokens -> (B, features). "mean": the mean over tokens (M3L's). "flatten": every
+    token side by side, so the policy sees where in the grid a feature is, not only that it is."""
+    return tokens.mean(dim=1) if readout == "mean" else tokens.flatten(1)
+
+
 class MAEExtractor(nn.Module):
     """The MAE encoder over all (unmasked) tokens of `policy_modalities`, one more transformer
-    layer, and the mean over tokens (M3L's MAEExtractor)."""
+    layer, and the readout: the mean over tokens in M3L's MAEExtractor."""
 
-    def __init__(self, mae: MultimodalMAE, policy_modalities: list[int] | None = None):
+    def __init__(self, mae: MultimodalMAE, policy_modalities: list[int] | None = None, readout: str = "mean"):
         super().__init__()
+        if readout not in READOUTS:
+            raise ValueError(f"readout must be one of {', '.join(READOUTS)}, got {readout!r}")
         self.mae = mae
         self.policy_modalities = policy_modalities
+        self.readout = readout
         cfg = mae.cfg
         self.head = Transformer(cfg.dim, 1, cfg.heads, cfg.mlp_dim)
-        self.out_dim = cfg.dim
+        n_modalities = len(policy_modalities) if policy_modalities is not None else int(cfg.use_image) + cfg.n_tactile
+        self.out_dim = cfg.dim if readout == "mean" else cfg.dim * cfg.grid ** 2 * n_modalities
 
     def forward(self, obs):
-        return self.head(self.mae.embed(obs, self.policy_modalities)).mean(dim=1)
+        return read_out(self.head(self.mae.embed(obs, self.policy_modalities)), self.readout)
 
     def features_and_aux(self, obs, aux_rows: int | None = None):
         """Policy features and the MAE loss from one pass of the stems (both see the full input).
@@ -37,7 +50,7 @@ class MAEExtractor(nn.Module):
         batch, like the reference's separate `mae_batch_size`)."""
         inputs = self.mae.inputs(obs)
         tokens = self.mae.tokens(inputs)
-        features = self.head(self.mae.embed_tokens(tokens, self.policy_modalities)).mean(dim=1)
+        features = read_out(self.head(self.mae.embed_tokens(tokens, self.policy_modalities)), self.readout)
         rows = slice(None) if aux_rows is None else slice(0, aux_rows)
         loss, info = self.mae.loss([x[rows] for x in inputs], tokens[rows])
         return features, loss, info

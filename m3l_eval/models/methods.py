@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from m3l_eval.models.agent import Agent, MAEExtractor, Qi2023Extractor, StateExtractor
+from m3l_eval.models.agent import READOUTS, Agent, MAEExtractor, Qi2023Extractor, StateExtractor
 from m3l_eval.models.mae import MAEArchitecture, MAEConfig, MultimodalMAE
 
 
@@ -20,6 +20,7 @@ class ModelSpec(MAEArchitecture):
     n_tactile: int
     state_size: int = 0
     log_std_init: float = 0.0
+    readout: str = "mean"  # how the MAE-family policies pool the encoder's tokens (agent.READOUTS)
     hidden: tuple[int, int] = (256, 256)
     encoder: dict | None = None  # the frozen method's ViT config (its weights live in the checkpoint)
 
@@ -31,6 +32,7 @@ class Method:
     mae_loss: bool
     build: Callable[[ModelSpec], Agent]
     description: str
+    readouts: tuple[str, ...] = ("mean",)  # the token readouts its extractor offers
 
 
 def _mae(spec: ModelSpec, use_image: bool, use_touch: bool) -> MultimodalMAE:
@@ -41,7 +43,7 @@ def _mae(spec: ModelSpec, use_image: bool, use_touch: bool) -> MultimodalMAE:
 def _mae_agent(use_image: bool, use_touch: bool, policy_image_only: bool = False, train_mae: bool = True):
     def build(spec: ModelSpec) -> Agent:
         mae = _mae(spec, use_image, use_touch)
-        extractor = MAEExtractor(mae, [0] if policy_image_only else None)
+        extractor = MAEExtractor(mae, [0] if policy_image_only else None, spec.readout)
         return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, mae if train_mae else None)
     return build
 
@@ -67,13 +69,13 @@ def _privileged(spec: ModelSpec) -> Agent:
 
 METHODS: dict[str, Method] = {m.name: m for m in [
     Method("m3l", ("image", "tactile"), True, _mae_agent(True, True),
-           "MAE over vision and touch trained with PPO; the policy reads both"),
+           "MAE over vision and touch trained with PPO; the policy reads both", READOUTS),
     Method("m3l-vision", ("image", "tactile"), True, _mae_agent(True, True, policy_image_only=True),
-           "MAE over vision and touch; the policy reads only the image tokens (the M3L vision policy)"),
-    Method("vision-mae", ("image",), True, _mae_agent(True, False), "MAE and policy on vision only"),
-    Method("touch-mae", ("tactile",), True, _mae_agent(False, True), "MAE and policy on touch only"),
+           "MAE over vision and touch; the policy reads only the image tokens (the M3L vision policy)", READOUTS),
+    Method("vision-mae", ("image",), True, _mae_agent(True, False), "MAE and policy on vision only", READOUTS),
+    Method("touch-mae", ("tactile",), True, _mae_agent(False, True), "MAE and policy on touch only", READOUTS),
     Method("e2e", ("image", "tactile"), False, _mae_agent(True, True, train_mae=False),
-           "the same encoder trained by the PPO loss alone"),
+           "the same encoder trained by the PPO loss alone", READOUTS),
     Method("qi2023", ("image", "tactile"), False, _qi2023,
            "binarized contact locations (MLP) + image CNN into a transformer, end to end (Qi et al. 2023)"),
     Method("frozen", ("image",), False, _frozen,

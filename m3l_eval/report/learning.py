@@ -74,8 +74,15 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
 
 
 def hyperparameters(train_config: dict) -> dict:
-    """A train config without its bookkeeping entries: the values that decide how a run learns."""
-    return {k: v for k, v in train_config.items() if k not in BOOKKEEPING}
+    """A train config without its bookkeeping entries: the values that decide how a run learns. A
+    field the config lacks takes today's default: it was saved before the field existed, when the
+    code did what that default does (so a new option does not split old runs from new ones)."""
+    from dataclasses import fields
+
+    from m3l_eval.train.presets import TrainConfig
+
+    filled = {f.name: f.default for f in fields(TrainConfig) if f.name not in train_config}
+    return {k: v for k, v in {**filled, **train_config}.items() if k not in BOOKKEEPING}
 
 
 def _read_hyperparameters(checkpoint: Path) -> dict | None:

@@ -30,6 +30,7 @@ class TrainConfig(MAEArchitecture):
     # model, beyond the MAE's sizes
     mae_batch_size: int | None = None  # None: the MAE loss on the whole PPO minibatch (the paper's)
     log_std_init: float = 0.0
+    readout: str = "mean"  # "mean" over the encoder's tokens (the paper's) or "flatten" (MAE-family methods)
     # bookkeeping
     eval_every: int = 200_000
     eval_episodes: int = 20
@@ -54,6 +55,8 @@ class TrainConfig(MAEArchitecture):
             return f"grid must be 4 or 8, got {self.grid}"
         if not 0.0 <= self.mask_ratio < 1.0:
             return f"mask_ratio must lie in [0, 1), got {self.mask_ratio}"
+        if self.readout not in ("mean", "flatten"):
+            return f"readout must be mean or flatten, got {self.readout!r}"
         if self.lr <= 0:
             return f"lr must be positive, got {self.lr}"
         return None

@@ -142,3 +142,19 @@ def test_tactile_arrows_are_shear_and_their_colour_is_pressure():
     assert np.allclose(quiver.V, -sensor[1, ::2, ::2].ravel())  # image rows grow downwards
     assert np.allclose(quiver.get_array(), sensor[2, ::2, ::2].ravel())
     plots.plt.close(fig)
+
+
+def test_a_config_saved_before_an_option_existed_counts_as_its_default():
+    """A run saved before `readout` existed ran with the mean readout: it is the same variant as a new
+    run with readout=mean, and only a flatten run stands apart."""
+    from m3l_eval.report.learning import hyperparameters, variants
+    from m3l_eval.train.presets import PRESETS
+
+    new = PRESETS["cpu"].to_dict()
+    old = {k: v for k, v in new.items() if k != "readout"}
+    flat = {**new, "readout": "flatten"}
+    frame = pd.DataFrame({"task": "insertion", "method": "m3l", "source": ["old", "new", "flat"]})
+    labels = variants(frame, {"old": hyperparameters(old), "new": hyperparameters(new), "flat": hyperparameters(flat)})
+    assert list(labels) == ["readout=mean", "readout=mean", "readout=flatten"]
+    frame2 = frame[frame["source"] != "flat"]
+    assert list(variants(frame2, {"old": hyperparameters(old), "new": hyperparameters(new)})) == ["", ""]

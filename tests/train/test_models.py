@@ -83,6 +83,24 @@ def test_a_presets_model_sizes_reach_the_built_mae():
     assert (built.dim, built.grid, built.tactile_weight, built.stem_widths) == (32, 8, 3.0, (8, 8, 16))
 
 
+def test_flatten_readout_keeps_where_a_token_is_and_the_mean_does_not():
+    """The mean over tokens (the paper's readout) cannot tell two grids apart whose tokens are the
+    same but in other places; the flatten readout can, and sizes its features to the policy's tokens."""
+    from m3l_eval.models.agent import read_out
+
+    tokens = torch.randn(1, 48, 32)
+    swapped = tokens[:, torch.randperm(48, generator=torch.Generator().manual_seed(0))]
+    assert torch.allclose(read_out(tokens, "mean"), read_out(swapped, "mean"), atol=1e-6)
+    assert not torch.allclose(read_out(tokens, "flatten"), read_out(swapped, "flatten"))
+    for method, tokens_seen in (("m3l", 48), ("m3l-vision", 16), ("touch-mae", 32), ("e2e", 48)):
+        agent = get_method(method).build(ModelSpec(method=method, readout="flatten", **TINY))
+        obs = {k: v for k, v in _obs().items() if k in METHODS[method].obs_keys}
+        assert agent.extractor.out_dim == tokens_seen * 32
+        assert agent.extractor(obs).shape == (4, tokens_seen * 32), method
+        _, _, _, aux, _ = agent.evaluate_actions(obs, agent.act_mean(obs))
+        assert (float(aux) > 0) == METHODS[method].mae_loss  # the MAE loss still trains beside it
+
+
 def test_vision_policy_ignores_touch_and_m3l_does_not():
     torch.manual_seed(0)
     obs, touched = _obs(), _obs()

@@ -167,10 +167,16 @@ def test_train_set_overrides_one_value_and_rejects_bad_ones(tmp_path, monkeypatc
     assert (cfg.batch_size, cfg.lr, cfg.stem_widths, cfg.mae_batch_size) == (256, 1e-3, (8, 16, 16), None)
     assert cfg.rollout == preset("cpu", "door", "m3l").rollout  # the rest stays the preset's
     for bad, message in [("batch=3", "expected KEY=VALUE"), ("lr=fast", "lr takes a value like"),
-                         ("total_steps=9", "--steps"), ("batch_size=99999", "exceeds the rollout")]:
+                         ("total_steps=9", "--steps"), ("batch_size=99999", "exceeds the rollout"),
+                         ("readout=max", "readout must be mean or flatten")]:
         assert main(["train", "--task", "door", "--method", "m3l", "--out", out, "--set", bad]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1, err
+    assert main(["train", "--task", "door", "--method", "e2e", "--out", out, "--set", "readout=flatten"]) == 0
+    assert seen["cfg"].readout == "flatten"
+    # A method with no token grid has no flatten readout: refused, not silently ignored.
+    assert main(["train", "--task", "door", "--method", "privileged", "--out", out, "--set", "readout=flatten"]) == 2
+    assert "offers readout mean only" in capsys.readouterr().err
 
 
 def test_model_card_command_reproduces_the_runs_config(m3l_run):
