@@ -3,8 +3,8 @@
 An update takes most of a CPU training run's time, and weights caught half-way through one are not
 worth saving, so an interrupt that lands in it would otherwise throw the whole update (and the
 rollout before it) away. While held, the first SIGINT only marks itself pending; `release()` at the
-end of the update raises it as KeyboardInterrupt, when the weights are consistent and can be saved.
-A second SIGINT during the update interrupts at once.
+end of the update says whether one came, so the caller can record the update (its curve row, its
+checkpoint) and then stop. A second SIGINT during the update interrupts at once.
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ class HeldInterrupt:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
 
-    def release(self) -> None:
-        """End of the held stretch: the previous handler is back, and a pending interrupt is raised."""
+    def release(self) -> bool:
+        """End of the held stretch: the previous handler is back. True when an interrupt came during
+        it (the caller then raises KeyboardInterrupt once the update is recorded)."""
         self.restore()
-        if self.pending:
-            self.pending = False
-            raise KeyboardInterrupt
+        pending, self.pending = self.pending, False
+        return pending

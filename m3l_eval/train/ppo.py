@@ -286,7 +286,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                             stats[key].append(float(aux_info[key].detach()))
             losses = {k: float(np.mean(v)) for k, v in stats.items() if v}
             updated_at, in_update = global_step, False
-            held.release()
+            interrupted = held.release()  # a Ctrl-C during the update: record it, save, then stop
             elapsed = time.time() - start
             losses["steps_per_s"] = (global_step - first_step) / max(elapsed, 1e-9)
             if bar is not None:
@@ -298,7 +298,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             # One curve row per update (training episodes' success, losses); the evaluation columns
             # only where an evaluation ran (every eval_every steps, and at the end).
             evaluation = {}
-            if global_step - max(last_eval, 0) >= cfg.eval_every or global_step >= cfg.total_steps:
+            if not interrupted and (global_step - max(last_eval, 0) >= cfg.eval_every or global_step >= cfg.total_steps):
                 evaluation = (evaluate_agent(agent, info, spec_task.name, cfg.eval_episodes, device)
                               if cfg.eval_episodes > 0 else {})
                 last_eval = global_step
@@ -308,10 +308,13 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             log_curve({"env_steps": global_step, "wall_time_s": wall_before + time.time() - start,
                        "train_success_rate": np.mean(recent_success) if recent_success else "",
                        "train_episodes": len(recent_success), **losses, **evaluation})
+            if interrupted:
+                raise KeyboardInterrupt  # saved below, at this update
         ran_to_the_end = True
     except KeyboardInterrupt:
-        if not in_update and updated_at > last_ckpt:
-            save(updated_at, losses)
+        if not in_update and updated_at > first_step:
+            if updated_at > last_ckpt:
+                save(updated_at, losses)
             log(f"interrupted: saved {out} at step {updated_at}; continue with --resume")
         elif in_update:
             kept = f"{out} stays at step {last_ckpt}; continue with --resume" if out.exists() else "nothing saved"

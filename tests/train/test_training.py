@@ -241,5 +241,6 @@ def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(
         train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
     assert calls["n"] == 8  # the second update ran all its 4 minibatches after the interrupt
     assert read_metadata(out)["env_steps"] == 512  # and its weights were saved
+    assert [int(row["env_steps"]) for row in _curve(out)] == [256, 512]  # with the update's curve row
     assert any("finishing this update" in line for line in logs)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is back to normal
