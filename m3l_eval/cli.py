@@ -108,6 +108,9 @@ def _cmd_train(args) -> int:
     if cfg.readout not in method_readouts:
         raise UsageError(f"--method {args.method} offers readout {', '.join(method_readouts)} only, "
                          f"got readout={cfg.readout}; drop the --set readout value")
+    if not cfg.ppo_trains_encoder and not get_method(args.method).mae_loss:
+        raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
+                         "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")
     from m3l_eval.train.ppo import train
 
     from m3l_eval.models.frozen import FrozenEncoderError

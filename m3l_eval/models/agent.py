@@ -29,20 +29,27 @@ class MAEExtractor(nn.Module):
     """The MAE encoder over all (unmasked) tokens of `policy_modalities`, one more transformer
     layer, and the readout: the mean over tokens in M3L's MAEExtractor."""
 
-    def __init__(self, mae: MultimodalMAE, policy_modalities: list[int] | None = None, readout: str = "mean"):
+    def __init__(self, mae: MultimodalMAE, policy_modalities: list[int] | None = None, readout: str = "mean",
+                 ppo_trains_encoder: bool = True):
         super().__init__()
         if readout not in READOUTS:
             raise ValueError(f"readout must be one of {', '.join(READOUTS)}, got {readout!r}")
         self.mae = mae
         self.policy_modalities = policy_modalities
         self.readout = readout
+        # False: the policy and value losses stop at the encoder's output, so the stem and encoder
+        # learn from the reconstruction alone (the head layer and the MLPs still learn from PPO).
+        self.ppo_trains_encoder = ppo_trains_encoder
         cfg = mae.cfg
         self.head = Transformer(cfg.dim, 1, cfg.heads, cfg.mlp_dim)
         n_modalities = len(policy_modalities) if policy_modalities is not None else int(cfg.use_image) + cfg.n_tactile
         self.out_dim = cfg.dim if readout == "mean" else cfg.dim * cfg.grid ** 2 * n_modalities
 
+    def _policy_features(self, encoded: torch.Tensor) -> torch.Tensor:
+        return read_out(self.head(encoded if self.ppo_trains_encoder else encoded.detach()), self.readout)
+
     def forward(self, obs):
-        return read_out(self.head(self.mae.embed(obs, self.policy_modalities)), self.readout)
+        return self._policy_features(self.mae.embed(obs, self.policy_modalities))
 
     def features_and_aux(self, obs, aux_rows: int | None = None):
         """Policy features and the MAE loss from one pass of the stems (both see the full input).
@@ -50,7 +57,7 @@ class MAEExtractor(nn.Module):
         batch, like the reference's separate `mae_batch_size`)."""
         inputs = self.mae.inputs(obs)
         tokens = self.mae.tokens(inputs)
-        features = read_out(self.head(self.mae.embed_tokens(tokens, self.policy_modalities)), self.readout)
+        features = self._policy_features(self.mae.embed_tokens(tokens, self.policy_modalities))
         rows = slice(None) if aux_rows is None else slice(0, aux_rows)
         loss, info = self.mae.loss([x[rows] for x in inputs], tokens[rows])
         return features, loss, info

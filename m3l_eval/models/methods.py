@@ -21,6 +21,7 @@ class ModelSpec(MAEArchitecture):
     state_size: int = 0
     log_std_init: float = 0.0
     readout: str = "mean"  # how the MAE-family policies pool the encoder's tokens (agent.READOUTS)
+    ppo_trains_encoder: bool = True  # False: the MAE's stem and encoder learn from reconstruction only
     hidden: tuple[int, int] = (256, 256)
     encoder: dict | None = None  # the frozen method's ViT config (its weights live in the checkpoint)
 
@@ -43,7 +44,7 @@ def _mae(spec: ModelSpec, use_image: bool, use_touch: bool) -> MultimodalMAE:
 def _mae_agent(use_image: bool, use_touch: bool, policy_image_only: bool = False, train_mae: bool = True):
     def build(spec: ModelSpec) -> Agent:
         mae = _mae(spec, use_image, use_touch)
-        extractor = MAEExtractor(mae, [0] if policy_image_only else None, spec.readout)
+        extractor = MAEExtractor(mae, [0] if policy_image_only else None, spec.readout, spec.ppo_trains_encoder)
         return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, mae if train_mae else None)
     return build
 

@@ -57,7 +57,8 @@ def paths_for(out: Path) -> dict[str, Path]:
 def model_spec(method: str, cfg: TrainConfig, action_dim: int, n_tactile: int, state_size: int,
                encoder: dict | None = None) -> ModelSpec:
     return ModelSpec(method=method, action_dim=action_dim, n_tactile=n_tactile, state_size=state_size,
-                     log_std_init=cfg.log_std_init, readout=cfg.readout, encoder=encoder, **cfg.architecture())
+                     log_std_init=cfg.log_std_init, readout=cfg.readout,
+                     ppo_trains_encoder=cfg.ppo_trains_encoder, encoder=encoder, **cfg.architecture())
 
 
 def resolve_device(device: str) -> str:

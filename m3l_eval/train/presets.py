@@ -31,6 +31,7 @@ class TrainConfig(MAEArchitecture):
     mae_batch_size: int | None = None  # None: the MAE loss on the whole PPO minibatch (the paper's)
     log_std_init: float = 0.0
     readout: str = "mean"  # "mean" over the encoder's tokens (the paper's) or "flatten" (MAE-family methods)
+    ppo_trains_encoder: bool = True  # the paper's joint update; False: PPO stops at the MAE encoder's output
     # bookkeeping
     eval_every: int = 200_000
     eval_episodes: int = 20

@@ -101,6 +101,25 @@ def test_flatten_readout_keeps_where_a_token_is_and_the_mean_does_not():
         assert (float(aux) > 0) == METHODS[method].mae_loss  # the MAE loss still trains beside it
 
 
+def test_without_ppo_training_the_encoder_only_the_reconstruction_reaches_it():
+    """ppo_trains_encoder=False: the policy and value losses train the head, not the MAE's stem and
+    encoder; the reconstruction loss still does. With the default both reach the encoder."""
+    for ppo_trains_encoder in (True, False):
+        torch.manual_seed(0)
+        agent = get_method("m3l").build(ModelSpec(method="m3l", ppo_trains_encoder=ppo_trains_encoder, **TINY))
+        obs = {k: v for k, v in _obs().items() if k in METHODS["m3l"].obs_keys}
+        logprob, _, value, aux, _ = agent.evaluate_actions(obs, torch.rand(4, 3))
+        encoder = [p for p in agent.extractor.mae.encoder.parameters()] + \
+                  [p for p in agent.extractor.mae.image_stem.parameters()]
+        rl = torch.autograd.grad((logprob.sum() + value.sum()), encoder + list(agent.extractor.head.parameters()),
+                                 allow_unused=True, retain_graph=True)
+        reaches = [g is not None and float(g.abs().sum()) > 0 for g in rl]
+        assert all(reaches[len(encoder):]), "PPO trains the head layer either way"
+        assert any(reaches[:len(encoder)]) == ppo_trains_encoder
+        mae_grads = torch.autograd.grad(aux, encoder, allow_unused=True)
+        assert any(g is not None and float(g.abs().sum()) > 0 for g in mae_grads)
+
+
 def test_vision_policy_ignores_touch_and_m3l_does_not():
     torch.manual_seed(0)
     obs, touched = _obs(), _obs()

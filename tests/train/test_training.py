@@ -177,6 +177,10 @@ def test_train_set_overrides_one_value_and_rejects_bad_ones(tmp_path, monkeypatc
     # A method with no token grid has no flatten readout: refused, not silently ignored.
     assert main(["train", "--task", "door", "--method", "privileged", "--out", out, "--set", "readout=flatten"]) == 2
     assert "offers readout mean only" in capsys.readouterr().err
+    assert main(["train", "--task", "door", "--method", "e2e", "--out", out, "--set", "ppo_trains_encoder=false"]) == 2
+    assert "leaves --method e2e's encoder untrained" in capsys.readouterr().err
+    assert main(["train", "--task", "door", "--method", "m3l", "--out", out, "--set", "ppo_trains_encoder=false"]) == 0
+    assert seen["cfg"].ppo_trains_encoder is False
 
 
 def test_model_card_command_reproduces_the_runs_config(m3l_run):
