@@ -19,6 +19,7 @@ from m3l_eval.evaluate.frames import FrameStack, to_policy_units
 from m3l_eval.evaluate.loading import load_policy
 from m3l_eval.evaluate.protocol import Cell, Protocol
 from m3l_eval.perturb.base import episode_rng
+from m3l_eval.signals import check_signals
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,7 @@ def run_episodes(policy, task: str, protocol: Protocol, cell: Cell, seeds, deter
     success = np.zeros(n, dtype=bool)
     active = list(range(n))
     while active:
+        check_signals()  # Ctrl-C stops a long evaluation even when another thread caught it
         batch = {k: np.stack([policy_obs[i][k] for i in active]) for k in policy.info.obs_keys}
         actions = policy.act(batch, np.array(active), deterministic, rngs)
         still = []

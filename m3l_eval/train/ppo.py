@@ -25,6 +25,7 @@ from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import load_agent, obs_to_torch, save_checkpoint
+from m3l_eval.signals import check_signals
 from m3l_eval.train.interrupts import HeldInterrupt
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
@@ -204,6 +205,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             if device == "cpu":
                 torch.set_num_threads(1)  # env workers own the cores while collecting
             for step in range(num_steps):
+                check_signals()  # a Ctrl-C caught on another thread is acted on here (m3l_eval/signals.py)
                 for k in obs_keys:
                     buffers[k][step] = next_obs[k]
                 dones[step] = next_done
@@ -259,6 +261,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             for _ in range(cfg.epochs):
                 order = rng.permutation(batch)
                 for lo in range(0, batch, cfg.batch_size):
+                    check_signals()  # runs the held handler: a first Ctrl-C marks itself pending
                     idx = order[lo: lo + cfg.batch_size]
                     mb = obs_to_torch({k: v[idx] for k, v in flat.items()}, obs_keys, device)
                     new_logprob, entropy, new_value, aux, aux_info = agent.evaluate_actions(

@@ -1,0 +1,24 @@
+"""Ctrl-C that reaches the main thread while it runs long loops of short calls.
+
+CPython 3.11 on Linux runs a signal's C-level handler on whichever thread the kernel picks. When
+that is a thread Python does not own (torch's OpenMP workers, Mesa's), the handler marks SIGINT as
+tripped but does not break into the main thread's bytecode loop, so the Python handler (the
+KeyboardInterrupt) waits until some C call checks for signals: a training run ignored Ctrl-C for
+minutes, twice, before this. `check_signals()` makes that check. Reproduce: deliver SIGINT to a
+torch worker thread with tgkill while the main thread runs pure Python; without the check it is
+handled only when the loop ends.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+_CAN_CHECK = hasattr(signal, "pthread_sigmask")  # POSIX; elsewhere the handler runs on the main thread
+
+
+def check_signals() -> None:
+    """Run the handlers of signals that are due, here and now, on the main thread. Costs ~1 us:
+    `signal.pthread_sigmask` (an empty change of the mask) calls PyErr_CheckSignals on its way out."""
+    if _CAN_CHECK and threading.current_thread() is threading.main_thread():
+        signal.pthread_sigmask(signal.SIG_BLOCK, ())
