@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 
+from m3l_eval.models.agent import READOUTS
 from m3l_eval.models.mae import MAEArchitecture
 
 
@@ -56,8 +57,8 @@ class TrainConfig(MAEArchitecture):
             return f"grid must be 4 or 8, got {self.grid}"
         if not 0.0 <= self.mask_ratio < 1.0:
             return f"mask_ratio must lie in [0, 1), got {self.mask_ratio}"
-        if self.readout not in ("mean", "flatten"):
-            return f"readout must be mean or flatten, got {self.readout!r}"
+        if self.readout not in READOUTS:
+            return f"readout must be {' or '.join(READOUTS)}, got {self.readout!r}"
         if self.lr <= 0:
             return f"lr must be positive, got {self.lr}"
         return None
