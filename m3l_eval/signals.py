@@ -4,9 +4,10 @@ CPython 3.11 on Linux runs a signal's C-level handler on whichever thread the ke
 that is a thread Python does not own (torch's OpenMP workers, Mesa's), the handler marks SIGINT as
 tripped but does not break into the main thread's bytecode loop, so the Python handler (the
 KeyboardInterrupt) waits until some C call checks for signals: a training run ignored Ctrl-C for
-minutes, twice, before this. `check_signals()` makes that check. Reproduce: deliver SIGINT to a
+minutes, twice. `check_signals()` makes that check. Reproduce: deliver SIGINT to a
 torch worker thread with tgkill while the main thread runs pure Python; without the check it is
-handled only when the loop ends.
+handled only when the loop ends. (A SIGINT in the rollout of a console `m3l-eval train` can still
+be missed: docs/design-notes.md, session 5.)
 """
 
 from __future__ import annotations
