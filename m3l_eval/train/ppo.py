@@ -23,9 +23,9 @@ from m3l_eval.evaluate.episodes import run_episodes
 from m3l_eval.evaluate.policies import PolicyInfo
 from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
+from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import load_agent, obs_to_torch, save_checkpoint
-from m3l_eval.signals import check_signals
 from m3l_eval.train.interrupts import HeldInterrupt
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
