@@ -6,8 +6,8 @@ tripped but does not break into the main thread's bytecode loop, so the Python h
 KeyboardInterrupt) waits until some C call checks for signals: a training run ignored Ctrl-C for
 minutes, twice. `check_signals()` makes that check. Reproduce: deliver SIGINT to a
 torch worker thread with tgkill while the main thread runs pure Python; without the check it is
-handled only when the loop ends. (A SIGINT in the rollout of a console `m3l-eval train` can still
-be missed: docs/design-notes.md, session 5.)
+handled only when the loop ends. (The runs' own lost Ctrl-C had
+another cause, a background job's ignored SIGINT: m3l_eval/train/interrupts.py.)
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ SCRIPT = textwrap.dedent("""
     import torch
     from m3l_eval.signals import check_signals
 
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if the test runner ignores SIGINT
+
     torch.set_num_threads(2)
     x = torch.randn(256, 256)
     for _ in range(3):
@@ -27,9 +29,9 @@ SCRIPT = textwrap.dedent("""
     if not native:
         sys.exit(3)
     SYS_tgkill = 234  # x86-64
-    ctypes.CDLL(None).syscall(SYS_tgkill, os.getpid(), native[0], signal.SIGINT)
     start = time.time()
     try:
+        ctypes.CDLL(None).syscall(SYS_tgkill, os.getpid(), native[0], signal.SIGINT)
         while time.time() - start < 5:
             sum(range(1000))
             if sys.argv[1] == "check":

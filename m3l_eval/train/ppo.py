@@ -26,7 +26,7 @@ from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import load_agent, obs_to_torch, save_checkpoint
-from m3l_eval.train.interrupts import HeldInterrupt
+from m3l_eval.train.interrupts import HeldInterrupt, StopOnTerm
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
@@ -196,6 +196,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     # during an update is held until the update ends (`HeldInterrupt`).
     updated_at, in_update = global_step, False
     held, ran_to_the_end = HeldInterrupt(log), False
+    stop_on_term = StopOnTerm().__enter__()  # SIGTERM saves and stops like Ctrl-C (exited in `finally`)
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
@@ -326,6 +327,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         raise
     finally:
         held.restore()
+        stop_on_term.__exit__(None, None, None)
         # Interrupted mid-step, the workers' replies may be half read: waiting for them hung for
         # good (seen after a SIGINT in a rollout), so stop the workers instead.
         envs.close(terminate=not ran_to_the_end)

@@ -25,6 +25,17 @@ def _curve(out):
         return list(csv.DictReader(handle))
 
 
+@pytest.fixture
+def default_sigint():
+    """Python's own Ctrl-C handler for the test, even where the runner was started with SIGINT
+    ignored (a background job): training leaves an ignored SIGINT ignored."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.fixture(scope="module")
 def m3l_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("m3l") / "insertion-m3l-s0.safetensors"
@@ -222,7 +233,8 @@ def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, m
     assert any("interrupted: saved" in line and "step 256" in line for line in logs)
 
 
-def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(tmp_path, monkeypatch):
+def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(tmp_path, monkeypatch,
+                                                                                 default_sigint):
     import signal
 
     import torch
@@ -248,3 +260,55 @@ def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(
     assert [int(row["env_steps"]) for row in _curve(out)] == [256, 512]  # with the update's curve row
     assert any("finishing this update" in line for line in logs)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is back to normal
+
+
+def test_sigterm_between_updates_saves_the_last_finished_update_like_ctrl_c(tmp_path, monkeypatch):
+    import signal
+
+    import m3l_eval.train.ppo as ppo
+
+    real = ppo.make_vec_env
+    calls = {"steps": 0}
+
+    def terminating(*args, **kwargs):
+        envs = real(*args, **kwargs)
+        step = envs.step
+
+        def counted(action):
+            calls["steps"] += 1
+            if calls["steps"] == 128 + 5:  # 5 steps into the second rollout
+                signal.raise_signal(signal.SIGTERM)
+            return step(action)
+
+        envs.step = counted
+        return envs
+
+    monkeypatch.setattr(ppo, "make_vec_env", terminating)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
+    logs = []
+    with pytest.raises(KeyboardInterrupt):
+        train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
+    assert read_metadata(out)["env_steps"] == 256
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # back to what it was
+
+
+def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
+    """A job started with `&` from a script inherits SIGINT as ignored; holding an update must not
+    catch it for a while and then leave it ignored again (the "lost Ctrl-C" of sessions 4-5)."""
+    import signal
+
+    from m3l_eval.train.interrupts import HeldInterrupt
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        held = HeldInterrupt(log=lambda *_: None)
+        held.hold()
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) == held._handle  # SIGTERM, not ignored, is held
+        assert held.release() is False
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, previous)
