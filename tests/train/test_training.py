@@ -288,10 +288,11 @@ def test_sigterm_between_updates_saves_the_last_finished_update_like_ctrl_c(tmp_
     cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
     cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
     logs = []
+    before = signal.getsignal(signal.SIGTERM)  # not always SIG_DFL: ray.init, run by other tests, sets one
     with pytest.raises(KeyboardInterrupt):
         train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
     assert read_metadata(out)["env_steps"] == 256
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # back to what it was
+    assert signal.getsignal(signal.SIGTERM) is before  # back to what it was
 
 
 def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
@@ -302,6 +303,7 @@ def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
     from m3l_eval.train.interrupts import HeldInterrupt
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    term_before = signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         held = HeldInterrupt(log=lambda *_: None)
         held.hold()
@@ -312,3 +314,4 @@ def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, term_before)
