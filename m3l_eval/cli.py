@@ -104,11 +104,11 @@ def _cmd_train(args) -> int:
         cfg, preset_name = _saved_train_config(out, cfg, args.steps, overrides)
     if cfg.problem():
         raise UsageError(f"training config: {cfg.problem()}; mend the --set values")
-    method_readouts = get_method(args.method).readouts
-    if cfg.readout not in method_readouts:
-        raise UsageError(f"--method {args.method} offers readout {', '.join(method_readouts)} only, "
+    method = get_method(args.method)
+    if cfg.readout not in method.readouts:
+        raise UsageError(f"--method {args.method} offers readout {', '.join(method.readouts)} only, "
                          f"got readout={cfg.readout}; drop the --set readout value")
-    if not cfg.ppo_trains_encoder and not get_method(args.method).mae_loss:
+    if not cfg.ppo_trains_encoder and not method.mae_loss:
         raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
                          "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")
     from m3l_eval.train.ppo import train

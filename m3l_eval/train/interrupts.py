@@ -37,15 +37,17 @@ class StopOnTerm:
     update, then exit) instead of killing it outright: what `kill PID` and schedulers send. A signal
     the launcher set to be ignored stays ignored (a job started with `&` from a script ignores SIGINT)."""
 
-    def __enter__(self):
+    def __init__(self):
         self._previous = None
+
+    def install(self) -> None:
         if _on_main_thread() and signal.getsignal(signal.SIGTERM) != signal.SIG_IGN:
             self._previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-        return self
 
-    def __exit__(self, *exc) -> None:
+    def restore(self) -> None:
         if self._previous is not None:
             signal.signal(signal.SIGTERM, self._previous)
+            self._previous = None
 
 
 class HeldInterrupt:

@@ -196,7 +196,8 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     # during an update is held until the update ends (`HeldInterrupt`).
     updated_at, in_update = global_step, False
     held, ran_to_the_end = HeldInterrupt(log), False
-    stop_on_term = StopOnTerm().__enter__()  # SIGTERM saves and stops like Ctrl-C (exited in `finally`)
+    stop_on_term = StopOnTerm()  # SIGTERM saves and stops like Ctrl-C, until `finally` restores it
+    stop_on_term.install()
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
@@ -327,7 +328,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         raise
     finally:
         held.restore()
-        stop_on_term.__exit__(None, None, None)
+        stop_on_term.restore()
         # Interrupted mid-step, the workers' replies may be half read: waiting for them hung for
         # good (seen after a SIGINT in a rollout), so stop the workers instead.
         envs.close(terminate=not ran_to_the_end)

@@ -203,9 +203,18 @@ def test_model_card_command_reproduces_the_runs_config(m3l_run):
     assert "--set lr=" not in command  # unchanged values are left to the preset
 
 
-def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, monkeypatch):
+def _raise_keyboard_interrupt():
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
+def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeypatch, stop):
+    """Ctrl-C, or SIGTERM (`kill PID`, which stops a run the same way), in a rollout."""
+    import signal
+
     import m3l_eval.train.ppo as ppo
 
+    send = _raise_keyboard_interrupt if stop == "ctrl-c" else lambda: signal.raise_signal(signal.SIGTERM)
     real = ppo.make_vec_env
     calls = {"steps": 0}
 
@@ -216,7 +225,7 @@ def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, m
         def counted(action):
             calls["steps"] += 1
             if calls["steps"] == 128 + 5:  # 5 steps into the second rollout (2 envs x 128 steps each)
-                raise KeyboardInterrupt
+                send()
             return step(action)
 
         envs.step = counted
@@ -227,10 +236,12 @@ def test_an_interrupt_between_updates_saves_the_last_finished_update(tmp_path, m
     cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
     cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
     logs = []
+    before = signal.getsignal(signal.SIGTERM)  # not always SIG_DFL: ray.init, run by other tests, sets one
     with pytest.raises(KeyboardInterrupt):
         train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
     assert read_metadata(out)["env_steps"] == 256  # the first update's weights, not the half rollout after it
     assert any("interrupted: saved" in line and "step 256" in line for line in logs)
+    assert signal.getsignal(signal.SIGTERM) is before  # back to what it was
 
 
 def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(tmp_path, monkeypatch,
@@ -260,39 +271,6 @@ def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(
     assert [int(row["env_steps"]) for row in _curve(out)] == [256, 512]  # with the update's curve row
     assert any("finishing this update" in line for line in logs)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is back to normal
-
-
-def test_sigterm_between_updates_saves_the_last_finished_update_like_ctrl_c(tmp_path, monkeypatch):
-    import signal
-
-    import m3l_eval.train.ppo as ppo
-
-    real = ppo.make_vec_env
-    calls = {"steps": 0}
-
-    def terminating(*args, **kwargs):
-        envs = real(*args, **kwargs)
-        step = envs.step
-
-        def counted(action):
-            calls["steps"] += 1
-            if calls["steps"] == 128 + 5:  # 5 steps into the second rollout
-                signal.raise_signal(signal.SIGTERM)
-            return step(action)
-
-        envs.step = counted
-        return envs
-
-    monkeypatch.setattr(ppo, "make_vec_env", terminating)
-    out = tmp_path / "run.safetensors"
-    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
-    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
-    logs = []
-    before = signal.getsignal(signal.SIGTERM)  # not always SIG_DFL: ray.init, run by other tests, sets one
-    with pytest.raises(KeyboardInterrupt):
-        train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
-    assert read_metadata(out)["env_steps"] == 256
-    assert signal.getsignal(signal.SIGTERM) is before  # back to what it was
 
 
 def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
