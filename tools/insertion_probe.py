@@ -6,7 +6,8 @@ from the image's pixels themselves (what a linear read of the input gets) and fr
 checkpoint's network: the image stem's tokens, the encoder's image tokens,
 the pooled features the policy head reads, and the policy's mean action itself (its x, y targets,
 an affine fit: how much of the hole the policy acts on). Reports held-out R^2 and RMSE (mm) per
-axis, and the policy's action standard deviation. The hole has to be found to within ~4 mm
+axis, how much each stage's values vary over resets against their size (the probe standardises,
+a policy head does not), and the policy's action standard deviation. The hole has to be found to within ~4 mm
 (1.5 mm clearance + 3 mm chamfer) for the peg to go in.
 
     python tools/insertion_probe.py training/insertion-m3l-s0.safetensors [--resets 800]
@@ -75,8 +76,11 @@ def main() -> None:
           f"{n_train} resets to fit, {args.resets - n_train} held out")
     for name, features in stages.items():
         r2, rmse = ridge_r2(features.numpy(), holes, n_train)
+        # The ridge standardises its inputs, so it reads what a network head may not: how much the
+        # values really vary over resets, against their size (1-5 % for trained runs' pooled features).
+        spread, size = features.std(0).mean().item(), features.abs().mean().item()
         print(f"  {name:24s} dim {features.shape[1]:5d}  R^2 x {r2[0]:.2f} y {r2[1]:.2f}  "
-              f"RMSE x {rmse[0] * 1e3:.1f} mm y {rmse[1] * 1e3:.1f} mm")
+              f"RMSE x {rmse[0] * 1e3:.1f} mm y {rmse[1] * 1e3:.1f} mm  (std over resets {spread:.2g}, |value| {size:.2g})")
     std = agent.actor_logstd.detach().exp().flatten().numpy()
     print(f"  action std (policy units, [-1, 1] per axis): {', '.join(f'{v:.3f}' for v in std)}")
 

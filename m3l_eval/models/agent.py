@@ -11,6 +11,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
+from m3l_eval.models.feature_norm import FeatureNorm
 from m3l_eval.models.mae import MultimodalMAE
 from m3l_eval.models.tokens import GRID, ImageStem, image_channels_first, layer_init, sincos_2d
 from m3l_eval.models.transformer import Transformer
@@ -105,9 +106,11 @@ class StateExtractor(nn.Module):
 
 class Agent(nn.Module):
     def __init__(self, extractor: nn.Module, action_dim: int, hidden=(256, 256), log_std_init: float = 0.0,
-                 mae: MultimodalMAE | None = None):
+                 mae: MultimodalMAE | None = None, feature_norm: bool = False):
         super().__init__()
         self.extractor = extractor
+        # Optional: the heads read each feature standardised by the last rollout's statistics.
+        self.feature_norm = FeatureNorm(extractor.out_dim) if feature_norm else None
         # The MAE lives in the extractor (one set of weights); this flag says whether its
         # reconstruction loss trains alongside PPO.
         if mae is not None and getattr(extractor, "mae", None) is not mae:
@@ -129,11 +132,18 @@ class Agent(nn.Module):
     def mae(self) -> MultimodalMAE | None:
         return self.extractor.mae if self.trains_mae else None
 
+    def _heads_input(self, features: torch.Tensor) -> torch.Tensor:
+        return features if self.feature_norm is None else self.feature_norm(features)
+
+    def features(self, obs) -> torch.Tensor:
+        """What the policy and value heads read."""
+        return self._heads_input(self.extractor(obs))
+
     def get_value(self, obs):
-        return self.critic(self.extractor(obs))
+        return self.critic(self.features(obs))
 
     def get_action_and_value(self, obs, action=None):
-        features = self.extractor(obs)
+        features = self.features(obs)
         mean = self.actor_mean(features)
         dist = Normal(mean, self.actor_logstd.expand_as(mean).exp())
         if action is None:
@@ -141,15 +151,16 @@ class Agent(nn.Module):
         return action, dist.log_prob(action).sum(1), dist.entropy().sum(1), self.critic(features)
 
     def act_mean(self, obs):
-        return self.actor_mean(self.extractor(obs))
+        return self.actor_mean(self.features(obs))
 
     def evaluate_actions(self, obs, action, aux_rows: int | None = None):
         """For the update: log-prob, entropy and value of `action`, and the auxiliary (MAE) loss when
         this agent trains one, computed on the same minibatch from the same stem pass."""
         if self.trains_mae:
             features, aux, info = self.extractor.features_and_aux(obs, aux_rows)
+            features = self._heads_input(features)
         else:
-            features, aux, info = self.extractor(obs), torch.zeros(()), {}
+            features, aux, info = self.features(obs), torch.zeros(()), {}
         mean = self.actor_mean(features)
         dist = Normal(mean, self.actor_logstd.expand_as(mean).exp())
         return dist.log_prob(action).sum(1), dist.entropy().sum(1), self.critic(features), aux, info

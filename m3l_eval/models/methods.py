@@ -22,6 +22,7 @@ class ModelSpec(MAEArchitecture):
     log_std_init: float = 0.0
     readout: str = "mean"  # how the MAE-family policies pool the encoder's tokens (agent.READOUTS)
     ppo_trains_encoder: bool = True  # False: the MAE's stem and encoder learn from reconstruction only
+    feature_norm: bool = False  # True: the heads read features standardised per rollout (feature_norm.py)
     hidden: tuple[int, int] = (256, 256)
     encoder: dict | None = None  # the frozen method's ViT config (its weights live in the checkpoint)
 
@@ -45,14 +46,15 @@ def _mae_agent(use_image: bool, use_touch: bool, policy_image_only: bool = False
     def build(spec: ModelSpec) -> Agent:
         mae = _mae(spec, use_image, use_touch)
         extractor = MAEExtractor(mae, [0] if policy_image_only else None, spec.readout, spec.ppo_trains_encoder)
-        return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, mae if train_mae else None)
+        return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, mae if train_mae else None,
+                     spec.feature_norm)
     return build
 
 
 def _qi2023(spec: ModelSpec) -> Agent:
     extractor = Qi2023Extractor(spec.frame_stack, spec.n_tactile, spec.dim, spec.depth, spec.heads, spec.mlp_dim,
                                 tuple(spec.stem_widths), grid=spec.grid)
-    return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init)
+    return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, feature_norm=spec.feature_norm)
 
 
 def _frozen(spec: ModelSpec) -> Agent:
@@ -61,11 +63,12 @@ def _frozen(spec: ModelSpec) -> Agent:
     if spec.encoder is None:
         raise FrozenEncoderError("the frozen method needs a pretrained encoder file: pass --encoder PATH")
     extractor = FrozenImageExtractor(ViTConfig.from_dict(spec.encoder), spec.frame_stack)
-    return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init)
+    return Agent(extractor, spec.action_dim, spec.hidden, spec.log_std_init, feature_norm=spec.feature_norm)
 
 
 def _privileged(spec: ModelSpec) -> Agent:
-    return Agent(StateExtractor(spec.state_size, spec.frame_stack), spec.action_dim, spec.hidden, spec.log_std_init)
+    return Agent(StateExtractor(spec.state_size, spec.frame_stack), spec.action_dim, spec.hidden, spec.log_std_init,
+                 feature_norm=spec.feature_norm)
 
 
 METHODS: dict[str, Method] = {m.name: m for m in [

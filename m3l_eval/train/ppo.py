@@ -8,6 +8,7 @@ running std of the discounted return, truncated episodes bootstrapped from their
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -59,7 +60,12 @@ def model_spec(method: str, cfg: TrainConfig, action_dim: int, n_tactile: int, s
                encoder: dict | None = None) -> ModelSpec:
     return ModelSpec(method=method, action_dim=action_dim, n_tactile=n_tactile, state_size=state_size,
                      log_std_init=cfg.log_std_init, readout=cfg.readout,
-                     ppo_trains_encoder=cfg.ppo_trains_encoder, encoder=encoder, **cfg.architecture())
+                     ppo_trains_encoder=cfg.ppo_trains_encoder, feature_norm=cfg.feature_norm, encoder=encoder,
+                     **cfg.architecture())
+
+
+def observing_features(agent):
+    return agent.feature_norm.observe() if agent.feature_norm is not None else contextlib.nullcontext()
 
 
 def resolve_device(device: str) -> str:
@@ -206,38 +212,40 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         while global_step < cfg.total_steps:
             if device == "cpu":
                 torch.set_num_threads(1)  # env workers own the cores while collecting
-            for step in range(num_steps):
-                check_signals()  # a Ctrl-C caught on another thread is acted on here (m3l_eval/signals.py)
-                for k in obs_keys:
-                    buffers[k][step] = next_obs[k]
-                dones[step] = next_done
-                with torch.no_grad():
-                    obs_t = obs_to_torch(next_obs, obs_keys, device)
-                    action, logprob, _, value = agent.get_action_and_value(obs_t)
-                values[step] = value.flatten().cpu()
-                actions[step], logprobs[step] = action.cpu(), logprob.cpu()
-                next_obs, reward, terminated, truncated, infos = envs.step(action.cpu().numpy())
-                reward = np.asarray(reward, dtype=np.float64)
-                finished = np.logical_or(terminated, truncated)
-                for i in np.nonzero(finished)[0]:
-                    recent_success.append(bool(final_info(infos, i, "is_success", False)))
-                    if truncated[i] and not terminated[i]:
-                        final = final_observation(infos, i, obs_keys)
-                        if final is not None:  # bootstrap the cut-off return from the final state
-                            with torch.no_grad():
-                                v = agent.get_value(obs_to_torch({k: final[k][None] for k in obs_keys}, obs_keys, device))
-                            reward[i] += cfg.gamma * float(v) * (np.sqrt(return_rms.var + 1e-8) if cfg.norm_reward else 1.0)
-                recent_success = recent_success[-100:]
-                if cfg.norm_reward:
-                    discounted = discounted * cfg.gamma + reward
-                    return_rms.update(discounted)
-                    discounted[finished] = 0.0
-                    reward = np.clip(reward / np.sqrt(return_rms.var + 1e-8), -10.0, 10.0)
-                rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
-                next_done = torch.as_tensor(finished, dtype=torch.float32)
-                global_step += cfg.n_envs
-                if bar is not None:
-                    bar.update(cfg.n_envs)
+            # Feature statistics (feature_norm) are gathered on this rollout and take effect after its update.
+            with observing_features(agent):
+                for step in range(num_steps):
+                    check_signals()  # a Ctrl-C caught on another thread is acted on here (m3l_eval/signals.py)
+                    for k in obs_keys:
+                        buffers[k][step] = next_obs[k]
+                    dones[step] = next_done
+                    with torch.no_grad():
+                        obs_t = obs_to_torch(next_obs, obs_keys, device)
+                        action, logprob, _, value = agent.get_action_and_value(obs_t)
+                    values[step] = value.flatten().cpu()
+                    actions[step], logprobs[step] = action.cpu(), logprob.cpu()
+                    next_obs, reward, terminated, truncated, infos = envs.step(action.cpu().numpy())
+                    reward = np.asarray(reward, dtype=np.float64)
+                    finished = np.logical_or(terminated, truncated)
+                    for i in np.nonzero(finished)[0]:
+                        recent_success.append(bool(final_info(infos, i, "is_success", False)))
+                        if truncated[i] and not terminated[i]:
+                            final = final_observation(infos, i, obs_keys)
+                            if final is not None:  # bootstrap the cut-off return from the final state
+                                with torch.no_grad():
+                                    v = agent.get_value(obs_to_torch({k: final[k][None] for k in obs_keys}, obs_keys, device))
+                                reward[i] += cfg.gamma * float(v) * (np.sqrt(return_rms.var + 1e-8) if cfg.norm_reward else 1.0)
+                    recent_success = recent_success[-100:]
+                    if cfg.norm_reward:
+                        discounted = discounted * cfg.gamma + reward
+                        return_rms.update(discounted)
+                        discounted[finished] = 0.0
+                        reward = np.clip(reward / np.sqrt(return_rms.var + 1e-8), -10.0, 10.0)
+                    rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
+                    next_done = torch.as_tensor(finished, dtype=torch.float32)
+                    global_step += cfg.n_envs
+                    if bar is not None:
+                        bar.update(cfg.n_envs)
 
             with torch.no_grad():
                 next_value = agent.get_value(obs_to_torch(next_obs, obs_keys, device)).flatten().cpu()
@@ -291,6 +299,8 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                         if key in aux_info:
                             stats[key].append(float(aux_info[key].detach()))
             losses = {k: float(np.mean(v)) for k, v in stats.items() if v}
+            if agent.feature_norm is not None:
+                agent.feature_norm.commit()  # the next rollout reads features standardised by this one's
             updated_at, in_update = global_step, False
             interrupted = held.release()  # a Ctrl-C during the update: record it, save, then stop
             elapsed = time.time() - start

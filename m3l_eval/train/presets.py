@@ -33,6 +33,7 @@ class TrainConfig(MAEArchitecture):
     log_std_init: float = 0.0
     readout: str = "mean"  # "mean" over the encoder's tokens (the paper's) or "flatten" (MAE-family methods)
     ppo_trains_encoder: bool = True  # the paper's joint update; False: PPO stops at the MAE encoder's output
+    feature_norm: bool = False  # True: the heads read each feature standardised by the last rollout's statistics
     # bookkeeping
     eval_every: int = 200_000
     eval_episodes: int = 20

@@ -184,3 +184,50 @@ def test_stacked_frames_land_in_the_documented_channels_without_touching_the_inp
         for s, x in enumerate(per_sensor):
             for f in range(frames):
                 assert torch.allclose(x[:, 3 * f:3 * f + 3], normalise_tactile(tactile[:, f, 3 * s:3 * s + 3]))
+
+
+def test_feature_norm_uses_the_committed_statistics_and_learns_new_ones_only_when_observing():
+    """Within `observe()` batches count toward the next statistics but are transformed by the
+    committed ones (what PPO's ratio needs: the same function at collection and update time);
+    `commit()` makes the observed mean and variance the transform; outside `observe()` nothing is counted."""
+    from m3l_eval.models.feature_norm import FeatureNorm
+
+    norm = FeatureNorm(3)
+    x = torch.randn(500, 3, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.01, 1.0, 5.0]) + 2.0
+    assert norm.commit() is False  # nothing observed yet: stays the identity
+    with norm.observe():
+        for chunk in x.split(100):
+            assert torch.allclose(norm(chunk), chunk.clamp(-10, 10))  # still the identity while observing
+    norm(torch.full((7, 3), 1e3))  # outside observe(): an evaluation batch, not counted
+    assert norm.commit() is True
+    assert torch.allclose(norm.mean, x.mean(0), atol=1e-5)
+    assert torch.allclose(norm.var, x.var(0, unbiased=False), rtol=1e-4)
+    assert int(norm.count) == 500
+    out = norm(x)
+    assert torch.allclose(out.mean(0), torch.zeros(3), atol=1e-4)
+    assert torch.allclose(out.std(0, unbiased=False), torch.ones(3), atol=1e-3)
+    assert norm.commit() is False  # the pending statistics were used up
+    assert float(norm(torch.full((1, 3), 1e3)).max()) == 10.0  # far outside the rollout: clipped, finite
+
+
+@pytest.mark.parametrize("method", ["m3l", "e2e"])
+def test_feature_norm_shows_the_heads_how_their_features_vary(method):
+    """An untrained agent's features hardly vary from one observation to the next (the sin-cos
+    positions and modality embeddings dominate its tokens); standardised, they vary at unit scale,
+    and the action and value differ between observations far more than without it."""
+    torch.manual_seed(0)
+    plain = get_method(method).build(ModelSpec(method=method, **TINY))
+    torch.manual_seed(0)
+    normed = get_method(method).build(ModelSpec(method=method, feature_norm=True, **TINY))
+    obs = {k: v for k, v in _obs(batch=64).items() if k in METHODS[method].obs_keys}
+    with torch.no_grad():
+        raw = normed.extractor(obs)
+        assert torch.equal(raw, plain.extractor(obs))  # the same network underneath
+        with normed.feature_norm.observe():
+            normed.get_action_and_value(obs)
+        normed.feature_norm.commit()
+        seen = normed.features(obs)
+        assert raw.std(0).mean() < 0.01 * raw.abs().mean()  # measured: 0.0015 at a magnitude of 0.63
+        assert torch.allclose(seen.std(0, unbiased=False).mean(), torch.tensor(1.0), atol=0.02)
+        spread = {name: agent.critic(agent.features(obs)).std() for name, agent in (("plain", plain), ("normed", normed))}
+    assert spread["normed"] > 50 * spread["plain"], spread  # measured: 0.60 vs 0.0011

@@ -11,7 +11,7 @@ from safetensors.torch import save_file
 
 from m3l_eval.cli import main
 from m3l_eval.evaluate import load_policy
-from m3l_eval.train.checkpoint import CheckpointError, load_agent, read_metadata
+from m3l_eval.train.checkpoint import CheckpointError, load_agent, obs_to_torch, read_metadata
 from m3l_eval.train.ppo import paths_for, train
 from m3l_eval.train.presets import preset
 
@@ -293,3 +293,33 @@ def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
     finally:
         signal.signal(signal.SIGINT, previous)
         signal.signal(signal.SIGTERM, term_before)
+
+
+def test_feature_statistics_are_those_of_the_last_rollout_and_travel_with_the_checkpoint(tmp_path):
+    """feature_norm: after each update the heads read features standardised by that update's
+    rollout (every one of its observations counted); the statistics are saved with the weights, so
+    the loaded policy acts as the trained one, and a resume goes on from them."""
+    out = tmp_path / "fn.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **{**SMALL, "eval_episodes": 0}, total_steps=256, feature_norm=True)
+    train("insertion", "e2e", 3, cfg, out, progress=False, log=lambda *_: None)
+    agent, meta = load_agent(out)
+    assert meta["model_spec"]["feature_norm"] is True and meta["train_config"]["feature_norm"] is True
+    norm = agent.feature_norm
+    first_mean = norm.mean.clone()
+    assert int(norm.count) == cfg.rollout  # 128 steps per env: no episode ended, so no bootstrap pass
+    assert not torch.allclose(norm.mean, torch.zeros_like(norm.mean))
+    assert float(norm.var.max()) < 0.5  # raw features vary far less than the heads' init expects
+    rng = np.random.default_rng(0)
+    obs = {"image": rng.integers(0, 255, (3, 2, 64, 64, 3), dtype=np.uint8),
+           "tactile": rng.normal(size=(3, 2, 6, 32, 32)).astype(np.float32)}
+    acted = load_policy(str(out)).act(obs)
+    with torch.no_grad():
+        assert np.allclose(acted, agent.act_mean(obs_to_torch(obs, ["image", "tactile"])).clamp(-1, 1).numpy())
+        norm.mean.zero_()  # the same weights without the statistics act otherwise
+        norm.var.fill_(1.0)
+        assert not np.allclose(acted, agent.act_mean(obs_to_torch(obs, ["image", "tactile"])).clamp(-1, 1).numpy())
+    logs = []
+    train("insertion", "e2e", 3, replace(cfg, total_steps=512), out, resume=True, progress=False, log=logs.append)
+    resumed = load_agent(out)[0].feature_norm
+    assert any("resuming" in line and "step 256" in line for line in logs)
+    assert int(resumed.count) == cfg.rollout and not torch.equal(resumed.mean, first_mean)  # the second rollout's
