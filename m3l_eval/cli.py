@@ -209,8 +209,9 @@ def _cmd_runs(args) -> int:
     from m3l_eval.report.runs import run_table
     from m3l_eval.train.checkpoint import CheckpointError
 
-    paths = args.checkpoint or sorted(p for p in Path("training").glob("*.safetensors")
-                                      if not p.name.endswith(".train-state.safetensors"))
+    # Training states lie beside their checkpoints: skipped, so a shell glob `training/*.safetensors` works.
+    named = args.checkpoint or sorted(Path("training").glob("*.safetensors"))
+    paths = [p for p in map(Path, named) if not p.name.endswith(".train-state.safetensors")]
     if not paths:
         raise UsageError("no checkpoints named and none in ./training; name them: m3l-eval runs PATH.safetensors ...")
     if args.window < 1:
