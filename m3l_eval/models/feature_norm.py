@@ -12,6 +12,10 @@ collected and used for its update (so a PPO ratio compares the same function at 
 update time). `observe()` accumulates during a rollout; `commit()` after its update makes those the
 statistics of the next one. Until the first commit the transform is the identity. The statistics
 are buffers: they live in the checkpoint and a loaded policy acts as it did in training.
+
+Measured (session 6, insertion, docs/design-notes.md): worse than without it. Standardising a feature
+that varies by 1e-3 also magnifies ~1,000x every drift that the extractor's own updates cause, and
+the updates' clipped surrogate got worse on average. Off by default; kept for the runs that used it.
 """
 
 from __future__ import annotations
