@@ -21,17 +21,12 @@ import numpy as np
 import torch
 
 import m3l_eval.envs  # noqa: F401  (registers the tasks)
-from m3l_eval.envs.insertion import WORKSPACE_HIGH, WORKSPACE_LOW
+from m3l_eval.envs.experts import InsertionExpert
 from m3l_eval.train.checkpoint import load_agent
 
 FIRST_SEED = 95_000  # outside training resets and the model cards' seeds
 ALIGN_STEPS = 40  # steps held high before going down: time for the gripper to get over the hole
 HIGH_Z, LOW_Z = 0.12, 0.02  # the peg's tip above every holder; the bottom of the workspace
-
-
-def to_action(xyz) -> np.ndarray:
-    """An absolute gripper target (m) -> the task's action in [-1, 1]."""
-    return (np.asarray(xyz) - WORKSPACE_LOW) / (WORKSPACE_HIGH - WORKSPACE_LOW) * 2.0 - 1.0
 
 
 def privileged_with_hole_error(policy_path: str, sigma_mm: float, episodes: int) -> int:
@@ -62,7 +57,7 @@ def constant_targets(mode: str, episodes: int) -> int:
         x, y = info["factors"]["hole_offset"] if mode != "middle, down at once" else (0.025, 0.025)
         for t in range(300):
             z = HIGH_Z if mode == "align, then down" and t < ALIGN_STEPS else LOW_Z
-            _, _, terminated, truncated, info = env.step(to_action([x, y, z]))
+            _, _, terminated, truncated, info = env.step(InsertionExpert.to_action(np.array([x, y, z])))
             if terminated or truncated:
                 break
         wins += bool(info["is_success"])

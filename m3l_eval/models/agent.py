@@ -7,6 +7,8 @@ at the action bounds (what made the feasibility probe's PPO stall at 0 %).
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from torch import nn
 from torch.distributions import Normal
@@ -134,6 +136,15 @@ class Agent(nn.Module):
 
     def _heads_input(self, features: torch.Tensor) -> torch.Tensor:
         return features if self.feature_norm is None else self.feature_norm(features)
+
+    def observing_features(self):
+        """Within: the observations that pass count toward the next feature statistics (feature_norm)."""
+        return self.feature_norm.observe() if self.feature_norm is not None else contextlib.nullcontext()
+
+    def commit_feature_statistics(self) -> None:
+        """After an update: the next rollout reads features standardised by the observed ones."""
+        if self.feature_norm is not None:
+            self.feature_norm.commit()
 
     def features(self, obs) -> torch.Tensor:
         """What the policy and value heads read."""

@@ -8,7 +8,6 @@ running std of the discounted return, truncated episodes bootstrapped from their
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import os
@@ -62,10 +61,6 @@ def model_spec(method: str, cfg: TrainConfig, action_dim: int, n_tactile: int, s
                      log_std_init=cfg.log_std_init, readout=cfg.readout,
                      ppo_trains_encoder=cfg.ppo_trains_encoder, feature_norm=cfg.feature_norm, encoder=encoder,
                      **cfg.architecture())
-
-
-def observing_features(agent):
-    return agent.feature_norm.observe() if agent.feature_norm is not None else contextlib.nullcontext()
 
 
 def resolve_device(device: str) -> str:
@@ -213,7 +208,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             if device == "cpu":
                 torch.set_num_threads(1)  # env workers own the cores while collecting
             # Feature statistics (feature_norm) are gathered on this rollout and take effect after its update.
-            with observing_features(agent):
+            with agent.observing_features():
                 for step in range(num_steps):
                     check_signals()  # a Ctrl-C caught on another thread is acted on here (m3l_eval/signals.py)
                     for k in obs_keys:
@@ -299,8 +294,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                         if key in aux_info:
                             stats[key].append(float(aux_info[key].detach()))
             losses = {k: float(np.mean(v)) for k, v in stats.items() if v}
-            if agent.feature_norm is not None:
-                agent.feature_norm.commit()  # the next rollout reads features standardised by this one's
+            agent.commit_feature_statistics()  # feature_norm: the next rollout reads this one's statistics
             updated_at, in_update = global_step, False
             interrupted = held.release()  # a Ctrl-C during the update: record it, save, then stop
             elapsed = time.time() - start
