@@ -209,9 +209,13 @@ def _cmd_runs(args) -> int:
     from m3l_eval.report.runs import run_table
     from m3l_eval.train.checkpoint import CheckpointError
 
-    # Training states lie beside their checkpoints: skipped, so a shell glob `training/*.safetensors` works.
-    named = args.checkpoint or sorted(Path("training").glob("*.safetensors"))
-    paths = [p for p in map(Path, named) if not p.name.endswith(".train-state.safetensors")]
+    # Training states lie beside their checkpoints, and so do best-evaluated checkpoints: skipped where
+    # their run is listed, so a shell glob `training/*.safetensors` lists each run once (its "best
+    # evaluation" column is the one its best file holds).
+    named = list(map(Path, args.checkpoint or sorted(Path("training").glob("*.safetensors"))))
+    paths = [p for p in named if not p.name.endswith(".train-state.safetensors")
+             and not (p.name.endswith(".best.safetensors")
+                      and p.with_name(p.name[: -len(".best.safetensors")] + ".safetensors") in named)]
     if not paths:
         raise UsageError("no checkpoints named and none in ./training; name them: m3l-eval runs PATH.safetensors ...")
     if args.window < 1:

@@ -20,8 +20,11 @@ UNKNOWN_CONFIG = "hyper-parameters unread"
 
 
 def curve_path_for(source: str) -> Path:
+    """The learning curve beside a checkpoint; a run's best-evaluated checkpoint
+    (`<stem>.best.safetensors`) shares its run's curve."""
     path = Path(source)
     stem = path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.stem
+    stem = stem[: -len(".best")] if stem.endswith(".best") else stem
     return path.with_name(stem + ".curve.csv")
 
 

@@ -35,7 +35,10 @@ def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> d
     rate, episodes = _numeric(curve, "eval_success_rate"), _numeric(curve, "eval_episodes")
     evals = curve.assign(rate=rate, episodes=episodes.reindex(curve.index)).dropna(subset=["rate"])
     if not evals.empty:
-        last, best = evals.iloc[-1], evals.loc[evals["rate"].idxmax()]
+        # Ranked as training picks its best checkpoint (`<run>.best.safetensors`): success, then return.
+        ret = _numeric(evals, "eval_mean_return").reindex(evals.index).fillna(float("-inf"))
+        best_at = max(range(len(evals)), key=lambda i: (evals["rate"].iloc[i], ret.iloc[i], -i))
+        last, best = evals.iloc[-1], evals.iloc[best_at]
         out["last evaluation"] = _evaluation(last["rate"], last["episodes"], last["env_steps"])
         out["best evaluation"] = _evaluation(best["rate"], best["episodes"], best["env_steps"])
     train = _numeric(curve, "train_success_rate").dropna().tail(window)

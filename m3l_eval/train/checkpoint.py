@@ -1,7 +1,9 @@
 """Checkpoints: one safetensors file per policy, tensors plus JSON metadata. Nothing is unpickled.
 
 Metadata (all strings, in the safetensors header): format, format_version, task, method,
-training_seed, env_steps, wall_time_s, train_config, model_spec, obs_spec, versions, created.
+training_seed, env_steps, wall_time_s, train_config, model_spec, obs_spec, versions, created, and
+for a checkpoint picked by its evaluations (the run's `<stem>.best.safetensors`) `selection`: the
+evaluation that picked it (success rate, mean return, episodes, first seed, step).
 The file's sha256 is the policy digest the results store groups episodes by.
 """
 
@@ -45,7 +47,8 @@ def _atomic_save(tensors: dict, metadata: dict, path: Path) -> None:
 
 
 def save_checkpoint(path, agent: Agent, *, task: str, method: str, training_seed: int, env_steps: int,
-                    train_config: dict, model_spec: ModelSpec, obs_spec: dict, wall_time_s: float = 0.0) -> Path:
+                    train_config: dict, model_spec: ModelSpec, obs_spec: dict, wall_time_s: float = 0.0,
+                    selection: dict | None = None) -> Path:
     from m3l_eval.store.provenance import PACKAGES, _version
 
     tensors = {k: v.detach().cpu().contiguous() for k, v in agent.state_dict().items()}
@@ -59,6 +62,8 @@ def save_checkpoint(path, agent: Agent, *, task: str, method: str, training_seed
         "versions": json.dumps({p: _version(p) for p in PACKAGES}, sort_keys=True),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+    if selection is not None:
+        metadata["selection"] = json.dumps(selection, sort_keys=True)
     path = Path(path)
     _atomic_save(tensors, metadata, path)
     return path
@@ -80,9 +85,14 @@ def read_metadata(path) -> dict:
     if raw.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format version {raw.get('format_version')}, "
                               f"this m3l-eval reads {FORMAT_VERSION}")
+    missing = [k for k in ("task", "method", "training_seed", "env_steps", "train_config", "model_spec",
+                           "obs_spec", "versions") if k not in raw]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint metadata lacks {', '.join(missing)}; the file is damaged")
     meta = dict(raw)
-    for key in ("train_config", "model_spec", "obs_spec", "versions"):
-        meta[key] = json.loads(raw[key])
+    for key in ("train_config", "model_spec", "obs_spec", "versions", "selection"):
+        if key in raw:  # `selection` only in a checkpoint picked by its evaluations
+            meta[key] = json.loads(raw[key])
     meta["training_seed"] = int(raw["training_seed"])
     meta["env_steps"] = int(raw["env_steps"])
     meta["wall_time_s"] = float(raw.get("wall_time_s", 0.0))

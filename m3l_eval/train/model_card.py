@@ -142,13 +142,21 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
                        f"random ({sampled.rate:.1%}, lower bound {sampled.low:.1%}); the verdict above is for the "
                        f"deterministic policy, which the evaluation commands run by default.")
     command = command or _train_command(meta)
+    selection = meta.get("selection")
+    picked = []
+    if selection is not None:
+        k = round(selection["eval_success_rate"] * selection["eval_episodes"])
+        picked = [f"| selected | the run's best evaluation, {k}/{selection['eval_episodes']} (mean return "
+                  f"{selection['eval_mean_return']:.1f}) at step {selection['env_steps']:,}, on evaluation seeds "
+                  f"from {selection['first_seed']:,}; the success above is on other seeds, so it carries no "
+                  f"selection bias |"]
     lines = [
         f"# {stem}", "",
         "| | |", "|---|---|",
         f"| task | `{meta['task']}` |", f"| method | `{meta['method']}` |",
         f"| training seed | {meta['training_seed']} |", f"| env steps | {meta['env_steps']:,} |",
         f"| wall time | {meta['wall_time_s'] / 60:.0f} min (CPU, {cfg['n_envs']} env workers) |",
-        f"| preset | `{cfg.get('preset', 'custom')}` |",
+        f"| preset | `{cfg.get('preset', 'custom')}` |", *picked,
         f"| hyper-parameters | {_config_summary(cfg)} |",
         f"| in-domain success | **{result.rate:.1%}** ({result.success}/{result.episodes}; 95 % Wilson "
         f"[{result.low:.1%}, {result.high:.1%}]) |",

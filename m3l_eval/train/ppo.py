@@ -25,7 +25,7 @@ from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
-from m3l_eval.train.checkpoint import load_agent, obs_to_torch, save_checkpoint
+from m3l_eval.train.checkpoint import load_agent, obs_to_torch, read_metadata, save_checkpoint
 from m3l_eval.train.interrupts import HeldInterrupt, StopOnTerm
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
@@ -50,9 +50,18 @@ class RunningMeanStd:
 
 
 def paths_for(out: Path) -> dict[str, Path]:
+    """The files of the run whose checkpoint is `out`: its training state (for --resume), its learning
+    curve, and its best-evaluated checkpoint. Given that best checkpoint, the same run's files."""
     stem = out.name[: -len(".safetensors")] if out.name.endswith(".safetensors") else out.name
+    stem = stem[: -len(".best")] if stem.endswith(".best") else stem
     return {"checkpoint": out, "state": out.with_name(stem + ".train-state.safetensors"),
-            "curve": out.with_name(stem + ".curve.csv")}
+            "curve": out.with_name(stem + ".curve.csv"), "best": out.with_name(stem + ".best.safetensors")}
+
+
+def _selection_key(evaluation: dict) -> tuple[float, float]:
+    """How evaluations rank for the best checkpoint: success rate, then mean return (SB3's
+    EvalCallback ranks by mean reward alone; success is what this toolkit reports)."""
+    return (evaluation["eval_success_rate"], evaluation["eval_mean_return"])
 
 
 def model_spec(method: str, cfg: TrainConfig, action_dim: int, n_tactile: int, state_size: int,
@@ -117,6 +126,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     return_rms, global_step, wall_before = RunningMeanStd(), 0, 0.0
     train_config = {**cfg.to_dict(), "preset": preset_name}
 
+    best_key = None  # the best evaluation so far: a fresh run overwrites an old run's best file
     if resume and paths["checkpoint"].is_file():
         saved, meta = load_agent(paths["checkpoint"], expect_task=spec_task.name, device=device)
         if meta["method"] != method or meta["training_seed"] != seed:
@@ -126,6 +136,10 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                                   f"not {method} seed {seed}; resume it with those, or pick another --out")
         agent.load_state_dict(saved.state_dict())
         global_step, wall_before = meta["env_steps"], meta["wall_time_s"]
+        if paths["best"].is_file():
+            best_meta = read_metadata(paths["best"])
+            if (best_meta["method"], best_meta["training_seed"]) == (method, seed) and "selection" in best_meta:
+                best_key = _selection_key(best_meta["selection"])
         if paths["state"].is_file():
             state = load_file(str(paths["state"]))
             extra = json.loads(bytes(state.pop("extra").tolist()).decode())
@@ -181,6 +195,19 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         save_file(flat, str(tmp))
         os.replace(tmp, paths["state"])
 
+    def keep_if_best(step: int, evaluation: dict) -> None:
+        """SB3's EvalCallback(best_model_save_path): the weights of the best evaluation so far, beside
+        the last ones. Picked on the evaluation seeds; the model card tests on seeds disjoint from them."""
+        nonlocal best_key
+        if not evaluation or (best_key is not None and _selection_key(evaluation) <= best_key):
+            return
+        selection = {"env_steps": step, "first_seed": EVAL_FIRST_SEED, "deterministic": True,
+                     **{k: evaluation[k] for k in ("eval_success_rate", "eval_mean_return", "eval_episodes")}}
+        save_checkpoint(paths["best"], agent, task=spec_task.name, method=method, training_seed=seed,
+                        env_steps=step, train_config=train_config, model_spec=spec, obs_spec=obs_spec,
+                        wall_time_s=wall_before + time.time() - start, selection=selection)
+        best_key = _selection_key(evaluation)
+
     def log_curve(row: dict) -> None:
         nonlocal curve_exists
         paths["curve"].parent.mkdir(parents=True, exist_ok=True)
@@ -201,8 +228,9 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     stop_on_term.install()
     try:
         if global_step == 0 and cfg.eval_episodes > 0:
-            log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluate_agent(agent, info, spec_task.name,
-                                                                               cfg.eval_episodes, device)})
+            evaluation = evaluate_agent(agent, info, spec_task.name, cfg.eval_episodes, device)
+            keep_if_best(0, evaluation)
+            log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluation})
             last_eval = 0
         while global_step < cfg.total_steps:
             if device == "cpu":
@@ -315,6 +343,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                 if global_step - last_ckpt > 0:
                     save(global_step, losses)
                     last_ckpt = global_step
+                keep_if_best(global_step, evaluation)
             log_curve({"env_steps": global_step, "wall_time_s": wall_before + time.time() - start,
                        "train_success_rate": np.mean(recent_success) if recent_success else "",
                        "train_episodes": len(recent_success), **losses, **evaluation})

@@ -256,14 +256,19 @@ def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys)
                   "eval_episodes": [20, 20, None, 20, None, 20], "train_success_rate": [0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
                   "entropy": [4.0, 3.5, 3.2, 3.0, 2.9, 2.8]}).to_csv(runs / "insertion-m3l-s1.curve.csv", index=False)
     (runs / "insertion-m3l-s1.train-state.safetensors").write_bytes(b"optimizer state")  # what a glob also catches
+    best = runs / "insertion-m3l-s1.best.safetensors"  # and the run's best-evaluated checkpoint
+    best.write_bytes((runs / "insertion-m3l-s1.safetensors").read_bytes())
     assert main(["runs", "--csv", "--window", "2", *map(str, sorted(runs.glob("*.safetensors")))]) == 0
     table = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str).set_index("run")
-    assert len(table) == 2
+    assert len(table) == 2  # one row per run
     s1 = table.loc["insertion-m3l-s1"]
     assert (s1["last evaluation"], s1["best evaluation"]) == ("2/20 at 200", "5/20 at 100")  # not the 0.9 at 300
     assert s1["training episodes"] == "25%" and s1["entropy"] == "3.00"  # rows 150 and 200
     assert s1["differs in"] == "lr=0.001" and table.loc["insertion-m3l-s0", "differs in"] == "lr=0.0003"
     assert table.loc["insertion-m3l-s0", "training episodes"] == ""  # its curve has no training column
+    assert main(["runs", "--csv", str(best)]) == 0  # named alone, the best file is listed, from its run's curve
+    alone = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str)
+    assert list(alone["run"]) == ["insertion-m3l-s1.best"] and alone["best evaluation"][0] == "5/20 at 100"
 
 
 def test_runs_refuses_a_file_that_is_no_checkpoint_in_one_line(tmp_path, capsys):

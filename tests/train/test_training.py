@@ -84,6 +84,10 @@ def test_loading_refuses_files_that_are_not_checkpoints(tmp_path, m3l_run):
     save_file({"w": torch.zeros(2)}, str(plain), metadata={"format": "something-else"})
     with pytest.raises(CheckpointError, match="not an m3l-eval policy checkpoint"):
         read_metadata(plain)
+    cut = tmp_path / "cut.safetensors"  # the right tag, but metadata lost (hand-edited, another writer)
+    save_file({"w": torch.zeros(2)}, str(cut), metadata={"format": "m3l-eval-policy", "format_version": "1"})
+    with pytest.raises(CheckpointError, match="metadata lacks task, method, .*; the file is damaged"):
+        read_metadata(cut)
     with pytest.raises(CheckpointError, match="for task 'insertion', not 'door'"):
         load_agent(m3l_run, expect_task="door")
 
@@ -323,3 +327,44 @@ def test_feature_statistics_are_those_of_the_last_rollout_and_travel_with_the_ch
     resumed = load_agent(out)[0].feature_norm
     assert any("resuming" in line and "step 256" in line for line in logs)
     assert int(resumed.count) == cfg.rollout and not torch.equal(resumed.mean, first_mean)  # the second rollout's
+
+
+def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resume(tmp_path, monkeypatch):
+    import m3l_eval.train.ppo as ppo
+    from m3l_eval.train.model_card import write_model_card
+
+    scripted = iter([(0.0, -5.0), (0.5, 1.0), (0.25, 3.0),  # first run: evaluations at 0, 512, 1024
+                     (0.5, 0.5),                             # resumed: a tie in success, lower return
+                     (0.5, 2.0)])                            # a tie in success, higher return: replaces it
+    evaluated = []
+
+    def scripted_evaluation(agent, info, task, episodes, device):
+        rate, ret = next(scripted)
+        evaluated.append({k: v.detach().clone() for k, v in agent.state_dict().items()})
+        return {"eval_success_rate": rate, "eval_ci_low": 0.0, "eval_ci_high": 1.0, "eval_episodes": 4,
+                "eval_mean_return": ret}
+
+    monkeypatch.setattr(ppo, "evaluate_agent", scripted_evaluation)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=1024)
+    train("insertion", "privileged", 0, cfg, out, progress=False, log=lambda *_: None)
+    best = paths_for(out)["best"]
+    meta = read_metadata(best)
+    assert meta["env_steps"] == 512 and meta["selection"]["eval_success_rate"] == 0.5
+    kept = load_agent(best)[0].state_dict()
+    assert all(torch.equal(kept[k], evaluated[1][k]) for k in kept)  # the weights that were evaluated
+    last = load_agent(out)[0].state_dict()
+    assert any(not torch.equal(kept[k], last[k]) for k in kept)
+    assert paths_for(best)["curve"] == paths_for(out)["curve"]  # the best file shares its run's curve
+
+    before = best.read_bytes()
+    train("insertion", "privileged", 0, replace(cfg, total_steps=1536), out, resume=True, progress=False,
+          log=lambda *_: None)
+    assert best.read_bytes() == before  # the resumed run remembers the best it had, and 0.5 at return 0.5 is not better
+    train("insertion", "privileged", 0, replace(cfg, total_steps=2048), out, resume=True, progress=False,
+          log=lambda *_: None)
+    assert read_metadata(best)["env_steps"] == 2048
+
+    card = write_model_card(best, episodes=2).read_text()
+    assert "| selected | the run's best evaluation, 2/4 (mean return 2.0) at step 2,048" in card
+    assert "Learning curve" in card  # drawn from the run's curve
