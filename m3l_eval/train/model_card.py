@@ -67,7 +67,7 @@ def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, determi
                       float(np.mean([r.episode_return for r in results["policy"]])))
 
 
-def _plot_curve(curve: Path, out: Path, title: str) -> bool:
+def _plot_curve(curve: Path, out: Path, title: str, selected_step: int | None = None) -> bool:
     if not curve.is_file():
         return False
     import matplotlib
@@ -84,6 +84,8 @@ def _plot_curve(curve: Path, out: Path, title: str) -> bool:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.fill_between(steps, low, high, alpha=0.25, label="95 % Wilson interval")
     ax.plot(steps, rate, marker="o", ms=3, label=f"evaluation ({rows[-1]['eval_episodes']} episodes)")
+    if selected_step is not None:  # a best-evaluated checkpoint: its run may have gone on past it
+        ax.axvline(selected_step, color="0.4", ls="--", lw=1, label="this checkpoint (best evaluation)")
     ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -126,7 +128,9 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
     paths = paths_for(checkpoint)
     stem = checkpoint.name[: -len(".safetensors")]
     curve_png = checkpoint.with_name(stem + ".curve.png")
-    has_curve = _plot_curve(paths["curve"], curve_png, f"{meta['task']} {meta['method']} seed {meta['training_seed']}")
+    selection = meta.get("selection")
+    has_curve = _plot_curve(paths["curve"], curve_png, f"{meta['task']} {meta['method']} seed {meta['training_seed']}",
+                            selection["env_steps"] if selection else None)
     cfg = meta["train_config"]
     aim = AIM.get(meta["task"])
     verdict = []
@@ -142,7 +146,6 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
                        f"random ({sampled.rate:.1%}, lower bound {sampled.low:.1%}); the verdict above is for the "
                        f"deterministic policy, which the evaluation commands run by default.")
     command = command or _train_command(meta)
-    selection = meta.get("selection")
     picked = []
     if selection is not None:
         k = round(selection["eval_success_rate"] * selection["eval_episodes"])
