@@ -333,7 +333,7 @@ def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resum
     import m3l_eval.train.ppo as ppo
     from m3l_eval.train.model_card import write_model_card
 
-    scripted = iter([(0.0, -5.0), (0.5, 1.0), (0.25, 3.0),  # first run: evaluations at 0, 512, 1024
+    scripted = iter([(0.0, -5.0), (0.5, 1.0), (0.25, 3.0),  # first run: evaluations at 0, 256, 512
                      (0.5, 0.5),                             # resumed: a tie in success, lower return
                      (0.5, 2.0)])                            # a tie in success, higher return: replaces it
     evaluated = []
@@ -346,11 +346,11 @@ def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resum
 
     monkeypatch.setattr(ppo, "evaluate_agent", scripted_evaluation)
     out = tmp_path / "run.safetensors"
-    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=1024)
+    cfg = replace(preset("cpu", "insertion"), **{**SMALL, "eval_every": 256}, total_steps=512)
     train("insertion", "privileged", 0, cfg, out, progress=False, log=lambda *_: None)
     best = paths_for(out)["best"]
     meta = read_metadata(best)
-    assert meta["env_steps"] == 512 and meta["selection"]["eval_success_rate"] == 0.5
+    assert meta["env_steps"] == 256 and meta["selection"]["eval_success_rate"] == 0.5
     kept = load_agent(best)[0].state_dict()
     assert all(torch.equal(kept[k], evaluated[1][k]) for k in kept)  # the weights that were evaluated
     last = load_agent(out)[0].state_dict()
@@ -358,13 +358,13 @@ def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resum
     assert paths_for(best)["curve"] == paths_for(out)["curve"]  # the best file shares its run's curve
 
     before = best.read_bytes()
-    train("insertion", "privileged", 0, replace(cfg, total_steps=1536), out, resume=True, progress=False,
+    train("insertion", "privileged", 0, replace(cfg, total_steps=768), out, resume=True, progress=False,
           log=lambda *_: None)
     assert best.read_bytes() == before  # the resumed run remembers the best it had, and 0.5 at return 0.5 is not better
-    train("insertion", "privileged", 0, replace(cfg, total_steps=2048), out, resume=True, progress=False,
+    train("insertion", "privileged", 0, replace(cfg, total_steps=1024), out, resume=True, progress=False,
           log=lambda *_: None)
-    assert read_metadata(best)["env_steps"] == 2048
+    assert read_metadata(best)["env_steps"] == 1024
 
     card = write_model_card(best, episodes=2).read_text()
-    assert "| selected | the run's best evaluation, 2/4 (mean return 2.0) at step 2,048" in card
+    assert "| selected | the run's best evaluation, 2/4 (mean return 2.0) at step 1,024" in card
     assert "Learning curve" in card  # drawn from the run's curve
