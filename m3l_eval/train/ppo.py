@@ -158,6 +158,10 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                 f"fresh optimizer and reward statistics")
     elif resume:
         log(f"nothing to resume at {out}; starting from scratch")
+    if global_step == 0:
+        # A fresh run's best file is its own: an older run's, left at this path, would pass for it
+        # (a run without evaluations never writes one).
+        paths["best"].unlink(missing_ok=True)
 
     num_steps = cfg.rollout // cfg.n_envs
     batch = num_steps * cfg.n_envs
