@@ -39,6 +39,15 @@ def _locate(source: str, base_dirs) -> Path | None:
     return None
 
 
+def _shown(path: Path) -> str:
+    """A curve's path for the figure's data: relative to the working directory where it lies under it,
+    so a committed figure does not carry the path of the machine that drew it."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFrame, list[str]]:
     """All learning-curve rows of the store's checkpoint policies, and a note per checkpoint without
     a readable curve CSV. Built-in policies (expert, random) have none and are not mentioned."""
@@ -63,7 +72,7 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
             if column not in curve:
                 curve[column] = float("nan")
         curve = curve.assign(task=row.task, method=row.method, training_seed=int(row.training_seed),
-                             policy_digest=row.policy_digest, source=source, curve_csv=str(path))
+                             policy_digest=row.policy_digest, source=source, curve_csv=_shown(path))
         frames.append(curve)
         configs[source] = _read_hyperparameters(path.with_name(Path(source).name))
     columns = ["task", "method", "training_seed", "variant", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]

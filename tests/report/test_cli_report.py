@@ -208,7 +208,8 @@ def _tiny_checkpoint(path, method, seed, successes, train_config=None):
         path.with_name(path.name.replace(".safetensors", ".curve.csv")), index=False)
 
 
-def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store, tmp_path, capsys):
+def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     runs = tmp_path / "training"
     runs.mkdir()
     _tiny_checkpoint(runs / "insertion-m3l-s2.safetensors", "m3l", 2, [0.0, 0.1, 0.3])
@@ -220,6 +221,8 @@ def test_figures_draw_learning_curves_of_checkpoints_named_with_curves(sim_store
     assert "made fig10" in capsys.readouterr().out
     drawn = (out / "fig10_insertion_learning_curves.csv").read_text()
     assert "insertion-m3l-s2.safetensors" in drawn and "insertion-e2e-s1.safetensors" in drawn
+    curves = set(pd.read_csv(out / "fig10_insertion_learning_curves.csv")["curve_csv"])
+    assert curves == {"training/insertion-m3l-s2.curve.csv", "training/insertion-e2e-s1.curve.csv"}  # not this machine's path
     readme = (out / "README.md").read_text()
     assert "--curves" in readme  # the command that redraws it names them
     assert "insertion-m3l-s2.safetensors (200)" in readme  # and the caption how far each run got
