@@ -111,7 +111,7 @@ def _cmd_train(args) -> int:
     if not cfg.ppo_trains_encoder and not method.mae_loss:
         raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
                          "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")
-    from m3l_eval.train.ppo import train
+    from m3l_eval.train.ppo import paths_for, train
 
     from m3l_eval.models.frozen import FrozenEncoderError
 
@@ -123,6 +123,13 @@ def _cmd_train(args) -> int:
     except (CheckpointError, FrozenEncoderError) as err:
         raise UsageError(str(err)) from None
     print(f"wrote {path}")
+    best = paths_for(path)["best"]
+    if best.is_file():
+        from m3l_eval.train.checkpoint import read_metadata
+
+        picked = read_metadata(best)["selection"]
+        print(f"best evaluation: {best} ({picked['eval_success_rate']:.0%} of {picked['eval_episodes']} "
+              f"at step {picked['env_steps']:,})")
     return 0
 
 

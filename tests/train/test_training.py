@@ -164,7 +164,9 @@ def test_cli_resume_keeps_the_runs_own_config_when_the_preset_changed(m3l_run, m
     cfg = seen["cfg"]
     assert (cfg.rollout, cfg.batch_size, cfg.dim, cfg.total_steps) == (256, 64, 32, 2048)  # saved, not today's cpu preset
     assert seen["preset_name"] == "custom"  # the saved run's (the fixture called train() with no preset)
-    assert "resuming with the run's own config" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "resuming with the run's own config" in captured.err
+    assert f"best evaluation: {paths_for(m3l_run)['best']} (" in captured.out  # where the run's best weights are
     assert main(["train", "--task", "insertion", "--method", "m3l", "--out", str(m3l_run), "--resume",
                  "--set", "lr=1e-3"]) == 0
     assert seen["cfg"].lr == 1e-3 and seen["cfg"].rollout == 256  # an explicit --set still applies on resume
