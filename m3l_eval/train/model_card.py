@@ -195,15 +195,17 @@ def update_policy_index(folder) -> Path:
             for line in card.read_text().splitlines():
                 if line.startswith("| in-domain success |"):
                     summary = line.split("|")[2].strip()
+        kept = "best evaluation" if "selection" in meta else "last"
         rows.append(f"| [{checkpoint.name}]({card.name}) | {meta['task']} | {meta['method']} | {meta['training_seed']} "
-                    f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {summary} |")
+                    f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {kept} | {summary} |")
     index = folder / "README.md"
     index.write_text("\n".join([
         "# Shipped policies", "",
         "Trained by `m3l-eval train` with the `cpu` preset on this project's 2-core machines; each has a model",
         "card (`.md`) with its in-domain success over 100 episodes and its learning curve. Load with",
         "`m3l-eval noise --policy policies/FILE` or `m3l_eval.evaluate.load_policy`. Wall times are as measured",
-        "on 2 cores, often shared by two or three training runs at once.", "",
-        "| policy | task | method | seed | env steps | wall time | in-domain success (95 % Wilson) |",
-        "|---|---|---|---|---|---|---|", *rows, ""]))
+        "on 2 cores, often shared by two or three training runs at once. \"Kept\": the run's last checkpoint,",
+        "or its best-evaluated one (picked on the training evaluations' seeds, never on the card's).", "",
+        "| policy | task | method | seed | env steps | wall time | kept | in-domain success (95 % Wilson) |",
+        "|---|---|---|---|---|---|---|---|", *rows, ""]))
     return index

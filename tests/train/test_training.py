@@ -370,6 +370,11 @@ def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resum
     card = write_model_card(best, episodes=2).read_text()
     assert "| selected | the run's best evaluation, 2/4 (mean return 2.0) at step 1,024" in card
     assert "Learning curve" in card  # drawn from the run's curve
+    from m3l_eval.train.model_card import update_policy_index
+
+    index = update_policy_index(tmp_path).read_text().splitlines()
+    kept = {line.split("|")[1].strip(): line.split("|")[7].strip() for line in index if line.startswith("| [run.")}
+    assert kept == {"[run.best.safetensors](run.best.md)": "best evaluation", "[run.safetensors](run.md)": "last"}
 
     # Started afresh at the same path, and never evaluated: the old run's best file does not stay behind.
     train("insertion", "privileged", 0, replace(cfg, total_steps=256, eval_episodes=0), out, progress=False,
