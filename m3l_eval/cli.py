@@ -111,7 +111,8 @@ def _cmd_train(args) -> int:
     if not cfg.ppo_trains_encoder and not method.mae_loss:
         raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
                          "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")
-    from m3l_eval.train.ppo import paths_for, train
+    from m3l_eval.train.ppo import train
+    from m3l_eval.train.run_files import paths_for
 
     from m3l_eval.models.frozen import FrozenEncoderError
 
@@ -219,10 +220,11 @@ def _cmd_runs(args) -> int:
     # Training states lie beside their checkpoints, and so do best-evaluated checkpoints: skipped where
     # their run is listed, so a shell glob `training/*.safetensors` lists each run once (its "best
     # evaluation" column is the one its best file holds).
+    from m3l_eval.train.run_files import BEST, STATE, SUFFIX, run_stem
+
     named = list(map(Path, args.checkpoint or sorted(Path("training").glob("*.safetensors"))))
-    paths = [p for p in named if not p.name.endswith(".train-state.safetensors")
-             and not (p.name.endswith(".best.safetensors")
-                      and p.with_name(p.name[: -len(".best.safetensors")] + ".safetensors") in named)]
+    paths = [p for p in named if not p.name.endswith(STATE)
+             and not (p.name.endswith(BEST) and p.with_name(run_stem(p) + SUFFIX) in named)]
     if not paths:
         raise UsageError("no checkpoints named and none in ./training; name them: m3l-eval runs PATH.safetensors ...")
     if args.window < 1:

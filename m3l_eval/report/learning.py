@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from m3l_eval.train.run_files import paths_for
+
 CURVE_COLUMNS = ["env_steps", "eval_success_rate", "eval_ci_low", "eval_ci_high"]
 # Train-config entries that say how long a run goes and how often it is evaluated or saved, not how it
 # learns: runs that differ only in these are seeds of one configuration.
@@ -20,12 +22,9 @@ UNKNOWN_CONFIG = "hyper-parameters unread"
 
 
 def curve_path_for(source: str) -> Path:
-    """The learning curve beside a checkpoint; a run's best-evaluated checkpoint
-    (`<stem>.best.safetensors`) shares its run's curve."""
-    path = Path(source)
-    stem = path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.stem
-    stem = stem[: -len(".best")] if stem.endswith(".best") else stem
-    return path.with_name(stem + ".curve.csv")
+    """The learning curve beside a checkpoint, as training names it; a run's best-evaluated
+    checkpoint shares its run's curve."""
+    return paths_for(Path(source))["curve"]
 
 
 def _locate(source: str, base_dirs) -> Path | None:

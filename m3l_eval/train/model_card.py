@@ -20,7 +20,7 @@ from m3l_eval.evaluate.loading import load_policy
 from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import file_digest, read_metadata
-from m3l_eval.train.ppo import paths_for
+from m3l_eval.train.run_files import STATE, paths_for
 
 CARD_FIRST_SEED = 2_000_000  # in-domain test seeds: used by neither training resets nor its evaluations
 AIM = {"insertion": 0.7}
@@ -186,7 +186,7 @@ def update_policy_index(folder) -> Path:
     folder = Path(folder)
     rows = []
     for checkpoint in sorted(folder.glob("*.safetensors")):
-        if checkpoint.name.endswith(".train-state.safetensors"):
+        if checkpoint.name.endswith(STATE):
             continue
         meta = read_metadata(checkpoint)
         card = checkpoint.with_name(checkpoint.name[: -len(".safetensors")] + ".md")

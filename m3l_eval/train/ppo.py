@@ -29,6 +29,7 @@ from m3l_eval.train.checkpoint import load_agent, obs_to_torch, read_metadata, s
 from m3l_eval.train.interrupts import HeldInterrupt, StopOnTerm
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
+from m3l_eval.train.run_files import paths_for
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
 
 EVAL_FIRST_SEED = 1_000_000  # evaluation episodes use seeds no training reset draws from
@@ -47,15 +48,6 @@ class RunningMeanStd:
         self.mean += delta * n / total
         self.var = (self.var * self.count + batch_var * n + delta ** 2 * self.count * n / total) / total
         self.count = total
-
-
-def paths_for(out: Path) -> dict[str, Path]:
-    """The files of the run whose checkpoint is `out`: its training state (for --resume), its learning
-    curve, and its best-evaluated checkpoint. Given that best checkpoint, the same run's files."""
-    stem = out.name[: -len(".safetensors")] if out.name.endswith(".safetensors") else out.name
-    stem = stem[: -len(".best")] if stem.endswith(".best") else stem
-    return {"checkpoint": out, "state": out.with_name(stem + ".train-state.safetensors"),
-            "curve": out.with_name(stem + ".curve.csv"), "best": out.with_name(stem + ".best.safetensors")}
 
 
 def _selection_key(evaluation: dict) -> tuple[float, float]:
