@@ -190,14 +190,16 @@ def update_policy_index(folder) -> Path:
             continue
         meta = read_metadata(checkpoint)
         card = checkpoint.with_name(checkpoint.name[: -len(".safetensors")] + ".md")
-        summary = ""
+        summary = sampled = ""
         if card.is_file():
             for line in card.read_text().splitlines():
                 if line.startswith("| in-domain success |"):
                     summary = line.split("|")[2].strip()
+                elif line.startswith("| in-domain success, sampled actions |"):
+                    sampled = line.split("|")[2].strip().split(";")[0] + ")"
         kept = "best evaluation" if "selection" in meta else "last"
         rows.append(f"| [{checkpoint.name}]({card.name}) | {meta['task']} | {meta['method']} | {meta['training_seed']} "
-                    f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {kept} | {summary} |")
+                    f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {kept} | {summary} | {sampled} |")
     index = folder / "README.md"
     index.write_text("\n".join([
         "# Shipped policies", "",
@@ -205,7 +207,9 @@ def update_policy_index(folder) -> Path:
         "card (`.md`) with its in-domain success over 100 episodes and its learning curve. Load with",
         "`m3l-eval noise --policy policies/FILE` or `m3l_eval.evaluate.load_policy`. Wall times are as measured",
         "on 2 cores, often shared by two or three training runs at once. \"Kept\": the run's last checkpoint,",
-        "or its best-evaluated one (picked on the training evaluations' seeds, never on the card's).", "",
-        "| policy | task | method | seed | env steps | wall time | kept | in-domain success (95 % Wilson) |",
-        "|---|---|---|---|---|---|---|---|", *rows, ""]))
+        "or its best-evaluated one (picked on the training evaluations' seeds, never on the card's).",
+        "In-domain success is of the mean action (what the evaluation commands run by default); \"sampled\"",
+        "is the same policy sampling its actions (`--stochastic`), the measure of the paper's own curves.", "",
+        "| policy | task | method | seed | env steps | wall time | kept | in-domain success (95 % Wilson) | sampled |",
+        "|---|---|---|---|---|---|---|---|---|", *rows, ""]))
     return index

@@ -136,7 +136,11 @@ def test_model_card_reports_the_in_domain_rate_with_its_interval(m3l_run):
     index = update_policy_index(m3l_run.parent).read_text()
     assert m3l_run.name in index and "| insertion | m3l | 0 |" in index
     deterministic = next(l for l in card.splitlines() if l.startswith("| in-domain success |")).split("|")[2]
-    assert index.rstrip().endswith(deterministic.strip() + " |")  # the index shows the primary (mean-action) rate
+    sampled = next(l for l in card.splitlines() if l.startswith("| in-domain success, sampled")).split("|")[2]
+    row = next(l for l in index.splitlines() if l.startswith(f"| [{m3l_run.name}]"))
+    # the index shows the mean-action rate with its interval, then the sampled rate
+    assert row.split("|")[8].strip() == deterministic.strip()
+    assert row.split("|")[9].strip() == sampled.split(";")[0].strip() + ")"
 
 
 def test_resume_from_the_weights_alone_when_the_training_state_is_gone(tmp_path):
