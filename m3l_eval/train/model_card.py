@@ -76,18 +76,27 @@ def _plot_curve(curve: Path, out: Path, title: str, selected_step: int | None = 
     import matplotlib.pyplot as plt
 
     with open(curve) as handle:
-        rows = [r for r in csv.DictReader(handle) if r["eval_success_rate"] != ""]
+        every = list(csv.DictReader(handle))
+    rows = [r for r in every if r["eval_success_rate"] != ""]
+    # Training episodes sample their actions: the measure of the paper's own curves (rollout/avg_success).
+    trained = [r for r in every if r.get("train_success_rate", "") != ""]
+    if not rows and not trained:
+        return False
     steps = np.array([float(r["env_steps"]) for r in rows])
     rate = np.array([float(r["eval_success_rate"]) for r in rows])
     low = np.array([float(r["eval_ci_low"]) for r in rows])
     high = np.array([float(r["eval_ci_high"]) for r in rows])
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.fill_between(steps, low, high, alpha=0.25, label="95 % Wilson interval")
-    ax.plot(steps, rate, marker="o", ms=3, label=f"evaluation ({rows[-1]['eval_episodes']} episodes)")
+    if rows:
+        ax.plot(steps, rate, marker="o", ms=3, label=f"evaluation, mean action ({rows[-1]['eval_episodes']} episodes)")
+    if trained:
+        ax.plot([float(r["env_steps"]) for r in trained], [float(r["train_success_rate"]) for r in trained],
+                color="C1", lw=1, alpha=0.8, label="training episodes, sampled (last 100)")
     if selected_step is not None:  # a best-evaluated checkpoint: its run may have gone on past it
         ax.axvline(selected_step, color="0.4", ls="--", lw=1, label="this checkpoint (best evaluation)")
     ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -176,7 +185,8 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
     if has_curve:
         lines += ["## Learning curve", "", f"![learning curve]({curve_png.name})", "",
                   f"Data: `{paths['curve'].name}` (evaluations of {cfg['eval_episodes']} fixed seeds every "
-                  f"{cfg['eval_every']:,} steps).", ""]
+                  f"{cfg['eval_every']:,} steps, mean action; and the success of the last 100 training "
+                  f"episodes, sampled, after every update).", ""]
     card = checkpoint.with_name(stem + ".md")
     card.write_text("\n".join(lines))
     return card
