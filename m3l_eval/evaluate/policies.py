@@ -4,7 +4,9 @@ A policy sees batches of observations as the training saw them: `image` float32 
 shape (B, F, H, W, 3) and `tactile` float32 (B, F, C, 32, 32), F = its frame stack (the first
 observation of an episode repeated on reset), only the keys it declares. It returns actions
 (B, action_dim). `act` must be deterministic given its inputs and, when sampling, draw only from
-the per-episode generators it is given, so episodes replay whatever the batch or the worker.
+the per-episode generators it is given, so episodes replay whatever the worker: bit for bit in the
+same batches (a sweep's `--batch-size`); in other batches a network's float sums can differ in the
+last bits (measured: 1e-10 of an insertion episode's return).
 
 Built-in policies are named instead of loaded from a checkpoint:
   `expert`  the task's scripted expert (reads the simulator state; the upper reference)

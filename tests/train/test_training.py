@@ -126,6 +126,26 @@ def test_train_cli_guards_its_inputs(tmp_path, capsys, m3l_run):
     assert "unknown preset" in capsys.readouterr().err
 
 
+def test_a_checkpoint_sampling_its_actions_replays_each_episode_from_its_seed(m3l_run):
+    # Insertion's policies are measured sampling (as the paper's curves were): an episode must not
+    # depend on which other episodes share its batch, and sampling must really differ from the mean.
+    from m3l_eval.evaluate.episodes import run_episodes
+    from m3l_eval.evaluate.protocol import parse_protocol
+
+    protocol = parse_protocol({"name": "replay", "task": "insertion", "episodes": 2, "first_seed": 40})
+    policy = load_policy(str(m3l_run))
+    cell = protocol.cells[0]
+    batched = run_episodes(policy, "insertion", protocol, cell, [40, 41], deterministic=False)
+    again = run_episodes(load_policy(str(m3l_run)), "insertion", protocol, cell, [40, 41], deterministic=False)
+    alone = run_episodes(policy, "insertion", protocol, cell, [41], deterministic=False)
+    mean = run_episodes(policy, "insertion", protocol, cell, [41], deterministic=True)
+    assert [r.episode_return for r in again] == [r.episode_return for r in batched]  # bit for bit
+    # Another batch size: the same noise and episode; the network's float sums may differ in the last bits.
+    assert (alone[0].success, alone[0].length) == (batched[1].success, batched[1].length)
+    assert alone[0].episode_return == pytest.approx(batched[1].episode_return, rel=1e-6)
+    assert abs(alone[0].episode_return - mean[0].episode_return) > 1e-3
+
+
 def test_model_card_reports_the_in_domain_rate_with_its_interval(m3l_run):
     from m3l_eval.train.model_card import update_policy_index, write_model_card
 
