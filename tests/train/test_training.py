@@ -127,8 +127,9 @@ def test_train_cli_guards_its_inputs(tmp_path, capsys, m3l_run):
 
 
 def test_a_checkpoint_sampling_its_actions_replays_each_episode_from_its_seed(m3l_run):
-    # Insertion's policies are measured sampling (as the paper's curves were): an episode must not
-    # depend on which other episodes share its batch, and sampling must really differ from the mean.
+    # Insertion's policies are measured sampling (as the paper's curves were): an episode's noise comes
+    # from its own seed, not from which other episodes share its batch, and sampling really differs
+    # from the mean action.
     from m3l_eval.evaluate.episodes import run_episodes
     from m3l_eval.evaluate.protocol import parse_protocol
 
