@@ -206,7 +206,8 @@ def update_policy_index(folder) -> Path:
                 if line.startswith("| in-domain success |"):
                     summary = line.split("|")[2].strip()
                 elif line.startswith("| in-domain success, sampled actions |"):
-                    sampled = line.split("|")[2].strip().split(";")[0] + ")"
+                    text = line.split("|")[2].strip()  # "13.0% (13/100; 95 % Wilson [7.8%, 21.0%])"
+                    sampled = f"{text.split(';')[0]}) {text[text.index('['): text.index(']') + 1]}"
         kept = "best evaluation" if "selection" in meta else "last"
         rows.append(f"| [{checkpoint.name}]({card.name}) | {meta['task']} | {meta['method']} | {meta['training_seed']} "
                     f"| {meta['env_steps']:,} | {meta['wall_time_s'] / 60:.0f} min | {kept} | {summary} | {sampled} |")
@@ -220,6 +221,6 @@ def update_policy_index(folder) -> Path:
         "or its best-evaluated one (picked on the training evaluations' seeds, never on the card's).",
         "In-domain success is of the mean action (what the evaluation commands run by default); \"sampled\"",
         "is the same policy sampling its actions (`--stochastic`), the measure of the paper's own curves.", "",
-        "| policy | task | method | seed | env steps | wall time | kept | in-domain success (95 % Wilson) | sampled |",
+        "| policy | task | method | seed | env steps | wall time | kept | in-domain success (95 % Wilson) | sampled (95 % Wilson) |",
         "|---|---|---|---|---|---|---|---|---|", *rows, ""]))
     return index

@@ -161,7 +161,8 @@ def test_model_card_reports_the_in_domain_rate_with_its_interval(m3l_run):
     row = next(l for l in index.splitlines() if l.startswith(f"| [{m3l_run.name}]"))
     # the index shows the mean-action rate with its interval, then the sampled rate
     assert row.split("|")[8].strip() == deterministic.strip()
-    assert row.split("|")[9].strip() == sampled.split(";")[0].strip() + ")"
+    rate, interval = sampled.strip().split(";")[0] + ")", sampled[sampled.index("["): sampled.index("]") + 1]
+    assert row.split("|")[9].strip() == f"{rate} {interval}"
 
 
 def test_resume_from_the_weights_alone_when_the_training_state_is_gone(tmp_path):
