@@ -20,7 +20,7 @@ from m3l_eval.evaluate.loading import load_policy
 from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import file_digest, read_metadata
-from m3l_eval.train.run_files import STATE, paths_for
+from m3l_eval.train.run_files import STATE, SUFFIX, paths_for
 
 CARD_FIRST_SEED = 2_000_000  # in-domain test seeds: used by neither training resets nor its evaluations
 AIM = {"insertion": 0.7}
@@ -42,6 +42,11 @@ class CardResult:
     @property
     def beats_random(self) -> bool:
         return self.low > self.random_high
+
+
+def card_path_for(checkpoint: Path) -> Path:
+    """The model card beside a checkpoint: `<name without .safetensors>.md` (a best file gets its own)."""
+    return checkpoint.with_name(checkpoint.name.removesuffix(SUFFIX) + ".md")
 
 
 def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, deterministic: bool = True,
@@ -87,8 +92,8 @@ def _plot_curve(curve: Path, out: Path, title: str, selected_step: int | None = 
     low = np.array([float(r["eval_ci_low"]) for r in rows])
     high = np.array([float(r["eval_ci_high"]) for r in rows])
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.fill_between(steps, low, high, alpha=0.25, label="95 % Wilson interval")
     if rows:
+        ax.fill_between(steps, low, high, alpha=0.25, label="95 % Wilson interval")
         ax.plot(steps, rate, marker="o", ms=3, label=f"evaluation, mean action ({rows[-1]['eval_episodes']} episodes)")
     if trained:
         ax.plot([float(r["env_steps"]) for r in trained], [float(r["train_success_rate"]) for r in trained],
@@ -135,7 +140,8 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
     # Sampled actions too: the reference's own evaluation callback sampled (deterministic=False).
     sampled = evaluate_in_domain(checkpoint, episodes, deterministic=False, random_high=result.random_high)
     paths = paths_for(checkpoint)
-    stem = checkpoint.name[: -len(".safetensors")]
+    card = card_path_for(checkpoint)
+    stem = card.stem
     curve_png = checkpoint.with_name(stem + ".curve.png")
     selection = meta.get("selection")
     has_curve = _plot_curve(paths["curve"], curve_png, f"{meta['task']} {meta['method']} seed {meta['training_seed']}",
@@ -187,7 +193,6 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
                   f"Data: `{paths['curve'].name}` (evaluations of {cfg['eval_episodes']} fixed seeds every "
                   f"{cfg['eval_every']:,} steps, mean action; and the success of the last 100 training "
                   f"episodes, sampled, after every update).", ""]
-    card = checkpoint.with_name(stem + ".md")
     card.write_text("\n".join(lines))
     return card
 
@@ -199,7 +204,7 @@ def update_policy_index(folder) -> Path:
         if checkpoint.name.endswith(STATE):
             continue
         meta = read_metadata(checkpoint)
-        card = checkpoint.with_name(checkpoint.name[: -len(".safetensors")] + ".md")
+        card = card_path_for(checkpoint)
         summary = sampled = ""
         if card.is_file():
             for line in card.read_text().splitlines():
