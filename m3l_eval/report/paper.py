@@ -68,8 +68,9 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
 
     curves, _ = learning_curves(policies, curve_dirs)
 
-    def made(name):
-        result.made.append(name)
+    def made(name):  # a figure drawn per task (Fig. 12) is named once
+        if name not in result.made:
+            result.made.append(name)
         log(f"made {name}")
 
     def skip(name, why):
@@ -126,30 +127,39 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     return result
 
 
-def _noise_points(a, methods=("m3l", "e2e")):
+def _noise_points(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
+    """Per task whose Gaussian-noise cells hold m3l and a baseline: (protocol, task, points), the
+    paper's insertion panel first; a task with several noise protocols gives the one named "noise",
+    else its largest. With no such task: ([], the (protocol, method) pairs found)."""
     if a is None or a.points.empty:
-        return None, None
+        return [], None
     noise = a.points[a.points["variance"].notna()]
-    best = None
+    best = {}
     for (protocol, task), group in noise.groupby(["protocol", "task"]):
         present = set(group["method"])
         if "m3l" in present and present & set(methods[1:]):
-            score = (protocol == "noise", task == "insertion", len(group))
-            if best is None or score > best[0]:
-                best = (score, protocol, group)
-    if best is None:
-        return None, sorted(set(zip(noise["protocol"], noise["method"])))
-    return best[2], None
+            score = (protocol == "noise", len(group))
+            if task not in best or score > best[task][0]:
+                best[task] = (score, protocol, group)
+    if not best:
+        return [], sorted(set(zip(noise["protocol"], noise["method"])))
+    tasks = sorted(best, key=lambda t: (t != "insertion", t))
+    return [(best[t][1], t, best[t][2]) for t in tasks], None
 
 
 def _fig12(writer, a, runs, render, made, skip):
-    points, found = _noise_points(a)
-    if points is None:
+    panels, found = _noise_points(a)
+    if not panels:
         skip("fig12", "needs Gaussian-noise sweep episodes (e.g. `m3l-eval noise`) of m3l and e2e on one task; found "
                       f"{found or 'none'}")
         return
+    for protocol, task, points in panels:
+        _fig12_task(writer, protocol, task, points, runs, render, made, skip)
+
+
+def _fig12_task(writer, protocol, task, points, runs, render, made, skip):
+    """Fig. 12a (success vs noise variance) and 12b/c (the noisy observations) of one task."""
     points = points[points["method"].isin(("m3l", "e2e"))]
-    protocol, task = points["protocol"].iloc[0], points["task"].iloc[0]
     fig = plots.plot_curves(points, x="variance", title=f"Fig. 12a: {task}, noise robustness")
     writer.figure(fig, f"fig12a_noise_{task}", points,
                   f"Fig. 12a: success vs Gaussian noise variance (sigma^2, policy units) on {task}, protocol "

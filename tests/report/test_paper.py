@@ -62,7 +62,7 @@ def paper(tmp_path_factory):
         curves[(method, task)] = source
     for task in ("insertion", "door"):
         methods = [m for m, t in curves if t == task]
-        fill_store(store, {m: {"{}": 0.8, '{"vision":0.2}': 0.4} for m in methods + (["e2e"] if task == "insertion" else [])},
+        fill_store(store, {m: {"{}": 0.8, '{"vision":0.2}': 0.4} for m in methods + ["e2e"]},
                    episodes=10, protocol="noise", task=task, protocol_text=NOISE, cells=NOISE_CELLS, first_seed=0,
                    sources={(m, 0): curves[(m, task)] for m in methods})
     with ResultsStore(store) as s:
@@ -79,13 +79,16 @@ def test_each_figure_with_data_is_made_and_fig13_says_what_it_lacks(paper):
     # The store names m3l checkpoints, but their files are not there (only their curve CSVs).
     assert result.skipped == ["fig13: no m3l checkpoint file found (policies/insertion-m3l-s0.safetensors, "
                               "policies/door-m3l-s0.safetensors)"]
+    # Fig. 12 is drawn for every task with noise sweeps of m3l and e2e, the paper's insertion first.
     for name in ("fig10_insertion_learning_curves", "fig11_m3l_vs_touch_learning_curves", "fig12a_noise_insertion",
-                 "fig12bc_noise_examples_insertion", "fig15_egg_pen", "constant_vision_check"):
+                 "fig12bc_noise_examples_insertion", "fig12a_noise_door", "fig12bc_noise_examples_door",
+                 "fig15_egg_pen", "constant_vision_check"):
         for ext in ("png", "pdf", "csv"):
             assert (out / f"{name}.{ext}").is_file(), (name, ext)
     assert any(line.startswith("skipped fig13: no m3l checkpoint file found") for line in lines)
     readme = (out / "README.md").read_text()
     assert "m3l-eval figures --store s.sqlite" in readme and "fig13" in readme
+    assert readme.index("fig12a_noise_insertion") < readme.index("fig12a_noise_door")
 
 
 def test_figures_draw_the_right_rows(paper):
@@ -97,6 +100,8 @@ def test_figures_draw_the_right_rows(paper):
     fig12 = pd.read_csv(out / "fig12a_noise_insertion.csv")
     assert set(fig12["method"]) == {"m3l", "e2e"} and set(fig12["task"]) == {"insertion"}
     assert sorted(fig12["variance"].unique()) == pytest.approx([0.0, 0.04])
+    door = pd.read_csv(out / "fig12a_noise_door.csv")
+    assert set(door["method"]) == {"m3l", "e2e"} and set(door["task"]) == {"door"}  # touch-mae is not in Fig. 12
     fig15 = pd.read_csv(out / "fig15_egg_pen.csv")
     by_row = fig15.groupby("panel_row")["condition"].apply(set).to_dict()
     # Constant vision is a modality ablation, not a generalization condition: it is left out of Fig. 15.
