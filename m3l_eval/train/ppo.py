@@ -116,6 +116,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     info = PolicyInfo(task=spec_task.name, method=method, training_seed=seed, digest="training",
                       obs_keys=obs_keys, frame_stack=cfg.frame_stack)
     return_rms, global_step, wall_before = RunningMeanStd(), 0, 0.0
+    recent_success: list[bool] = []  # the last 100 training episodes' success, kept across a resume
     train_config = {**cfg.to_dict(), "preset": preset_name}
 
     best_key = None  # the best evaluation so far: a fresh run overwrites an old run's best file
@@ -138,6 +139,8 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             if extra["global_step"] == global_step:
                 optimizer.load_state_dict(_unflatten_optimizer(state, extra["optimizer_groups"]))
                 return_rms.mean, return_rms.var, return_rms.count = extra["return_rms"]
+                # States saved before the window was kept start it empty, as every resume used to.
+                recent_success = [bool(s) for s in extra.get("recent_success", [])]
                 rng = np.random.default_rng()
                 rng.bit_generator.state = extra["rng_state"]
                 torch.set_rng_state(state["torch_rng"])
@@ -162,7 +165,6 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     actions = torch.zeros((num_steps, cfg.n_envs, action_dim))
     logprobs, rewards, dones, values = (torch.zeros((num_steps, cfg.n_envs)) for _ in range(4))
     discounted = np.zeros(cfg.n_envs)
-    recent_success: list[bool] = []
 
     next_obs, _ = envs.reset(seed=int(seed * 100_003 + global_step))
     first_step = global_step
@@ -184,7 +186,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
         flat, groups = _flatten_optimizer(optimizer.state_dict())
         extra = {"global_step": step, "wall_time_s": wall, "optimizer_groups": groups,
                  "return_rms": [return_rms.mean, return_rms.var, return_rms.count],
-                 "rng_state": rng.bit_generator.state}
+                 "rng_state": rng.bit_generator.state, "recent_success": [int(s) for s in recent_success]}
         flat["extra"] = torch.tensor(list(json.dumps(extra).encode()), dtype=torch.uint8)
         flat["torch_rng"] = torch.get_rng_state()
         tmp = paths["state"].with_name(paths["state"].name + ".tmp")

@@ -117,6 +117,24 @@ def test_resume_continues_at_the_saved_step(tmp_path):
     assert steps == sorted(steps) and steps[-1] == 1024 and steps.count(0) == 1  # one curve, appended
 
 
+def test_resume_keeps_the_window_of_recent_training_episodes(tmp_path):
+    # The curve's training-episode success is over the last 100 episodes; a resume used to start that
+    # window empty, so the first rows after it stood on a handful of episodes (a spike or a dip).
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=768)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=1)
+    train("insertion", "privileged", 3, cfg, out, progress=False, log=lambda *_: None)
+    before = _curve(out)[-1]
+    assert int(before["train_episodes"]) == 2  # 2 envs x 384 steps: one 300-step episode each
+    train("insertion", "privileged", 3, replace(cfg, total_steps=1024), out, resume=True, progress=False,
+          log=lambda *_: None)
+    after = _curve(out)[-1]
+    assert int(after["env_steps"]) == 1024
+    # 2 x 128 more steps end no episode: the window is the saved one, not an empty one.
+    assert (after["train_episodes"], after["train_success_rate"]) == (before["train_episodes"],
+                                                                     before["train_success_rate"])
+
+
 def test_train_cli_guards_its_inputs(tmp_path, capsys, m3l_run):
     assert main(["train", "--task", "insertion", "--method", "m3l", "--out", str(m3l_run)]) == 2
     assert "exists; pass --resume" in capsys.readouterr().err
