@@ -127,7 +127,7 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     return result
 
 
-def _noise_points(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
+def _noise_panels(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
     """Per task whose Gaussian-noise cells hold m3l and a baseline: (protocol, task, points), the
     paper's insertion panel first; a task with several noise protocols gives the one named "noise",
     else its largest. With no such task: ([], the (protocol, method) pairs found)."""
@@ -148,7 +148,7 @@ def _noise_points(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
 
 
 def _fig12(writer, a, runs, render, made, skip):
-    panels, found = _noise_points(a)
+    panels, found = _noise_panels(a)
     if not panels:
         skip("fig12", "needs Gaussian-noise sweep episodes (e.g. `m3l-eval noise`) of m3l and e2e on one task; found "
                       f"{found or 'none'}")
