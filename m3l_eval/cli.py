@@ -391,6 +391,19 @@ def _cmd_report(args) -> int:
                 raise UsageError(f"{args.store} has no episodes of protocol(s) {', '.join(unknown)}; it holds: "
                                  f"{', '.join(sorted(episodes['protocol'].unique()))}")
             episodes = episodes[episodes["protocol"].isin(names)]
+        if args.task:
+            from m3l_eval.envs import UnknownTaskError, get_task
+
+            try:
+                names = [get_task(t).name for t in args.task]
+            except UnknownTaskError as err:
+                raise UsageError(str(err)) from None
+            missing = sorted(set(names) - set(episodes["task"]))
+            if missing:
+                raise UsageError(f"{args.store} has no episodes of task(s) {', '.join(missing)}"
+                                 f"{' in the chosen protocol(s)' if args.protocol else ''}; it holds: "
+                                 f"{', '.join(sorted(episodes['task'].unique()))}")
+            episodes = episodes[episodes["task"].isin(names)]
         _write_report(store, episodes, Path(args.out), title=args.title or f"m3l-eval report: {Path(args.out).name}",
                       source=str(args.store), level=args.level, alpha=args.alpha, break_threshold=args.break_threshold,
                       noise_x=args.noise_x, examples=not args.no_examples, reconstructions=not args.no_reconstructions,
@@ -580,6 +593,8 @@ def _add_report_commands(sub) -> None:
     report.add_argument("--out", required=True, help="report folder, e.g. reports/NAME")
     report.add_argument("--protocol", action="append", default=None, metavar="P",
                         help="only this protocol (name or .toml path; repeatable)")
+    report.add_argument("--task", action="append", default=None, metavar="T",
+                        help="only this task (repeatable), e.g. to report one task of a store that holds several")
     report.add_argument("--title", default=None, help="report title")
     report.add_argument("--level", type=float, default=0.95, help="confidence level of intervals (default: 0.95)")
     report.add_argument("--alpha", type=float, default=0.05, help="significance level after correction (default: 0.05)")

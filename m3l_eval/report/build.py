@@ -167,11 +167,19 @@ def curves_display(curves: pd.DataFrame) -> pd.DataFrame:
         "rate per level": curves["rates"],
         "nAUC": [fmt_prop(v) for v in curves["normalized_auc"]],
         "nAUC / clean": [fmt_prop(v) for v in curves["auc_relative_to_clean"]],
-        "breaks at": [("-" if pd.isna(b) else fmt_num(b)) + f" (<{t:g})" for b, t in
-                      zip(curves["breaking_severity"], curves["break_threshold"])],
+        "breaks at": [_breaks_at(b, t, hi) for b, t, hi in
+                      zip(curves["breaking_severity"], curves["break_threshold"], curves["clean_high"])],
         "worst": [f"{fmt_num(x)}: {fmt_rate(r)} {fmt_ci(lo, hi)}" for x, r, lo, hi in
                   zip(curves["worst_x"], curves["worst_rate"], curves["worst_low"], curves["worst_high"])],
     })
+
+
+def _breaks_at(severity: float, threshold: float, clean_high: float) -> str:
+    # A policy already confidently below the threshold when clean has no breaking level to report:
+    # "breaks at 0" would read as fragility to the mildest perturbation.
+    if clean_high < threshold:
+        return f"below at clean (<{threshold:g})"
+    return ("-" if pd.isna(severity) else fmt_num(severity)) + f" (<{threshold:g})"
 
 
 def _latex_frame(frame: pd.DataFrame) -> pd.DataFrame:
@@ -295,8 +303,9 @@ HOW_TO_READ = """How to read this report:
   per-seed rates (Welch needs 2 seeds per method). Adjusted across the cells of one protocol, task and method pair.
 - robustness curves: x is the protocol's severity (noise: sigma in the units the policy sees, variance = sigma^2);
   nAUC = area under success vs |x - x_clean| over the range, divided by its width; breaks at = the mildest level
-  whose upper interval bound is below {threshold:g}; worst = the lowest level with its interval. Axes with levels on
-  both sides of clean (e.g. camera azimuth) get one curve per side."""
+  whose upper interval bound is below {threshold:g} ("below at clean" when the clean rate already is); worst = the
+  lowest level with its interval. Axes with levels on both sides of clean (e.g. camera azimuth) get one curve
+  per side."""
 
 LATEX_NOTE = ("Significance after correction: * Holm-adjusted p <= {alpha:g}; \u2020 only Benjamini-Hochberg-adjusted "
               "p <= {alpha:g}.")

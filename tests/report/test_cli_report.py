@@ -43,8 +43,19 @@ def test_report_command_writes_the_folder(sim_store, tmp_path, capsys):
     assert json.loads((out / "report.json").read_text())["noise_x"] == "variance"
 
 
+def test_report_task_keeps_only_that_tasks_episodes(sim_store, tmp_path):
+    fill_store(sim_store, {"m3l": RATES["m3l"]}, episodes=15, rng=6, task="door")
+    out = tmp_path / "door"
+    assert main(["report", "--store", str(sim_store), "--out", str(out), "--task", "m3l_eval/Door-v0", "--no-examples",
+                 "--resamples", "500"]) == 0
+    assert set(pd.read_csv(out / "tables" / "cells.csv")["task"]) == {"door"}
+    assert not list((out / "figures").glob("*insertion*"))
+
+
 @pytest.mark.parametrize("argv, fragment", [
     (["--store", "{tmp}/nothing.sqlite"], "no results store at"),
+    (["--store", "{store}", "--task", "door"], "has no episodes of task(s) door; it holds: insertion"),
+    (["--store", "{store}", "--task", "nope"], "unknown task 'nope'"),
     (["--store", "{store}", "--protocol", "noise"], "has no episodes of protocol(s) noise; it holds: simnoise"),
     (["--store", "{store}", "--level", "1.5"], "--level must be strictly between 0 and 1"),
     (["--store", "{store}", "--alpha", "0"], "--alpha must be strictly between 0 and 1"),

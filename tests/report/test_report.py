@@ -158,3 +158,15 @@ def test_learning_curves_and_mae_reconstructions_from_the_stores_checkpoints(tmp
     # The e2e checkpoint named in the store is not there: no curve is drawn for it, and the report says so.
     assert any("insertion-e2e-s0.safetensors" in s and "learning curve" in s for s in result.skipped)
     assert "insertion-e2e-s0" in (tmp_path / "out" / "README.md").read_text()
+
+
+def test_a_curve_already_below_the_threshold_when_clean_does_not_break_at_its_first_level():
+    from m3l_eval.report.analysis import CURVE_SUMMARY_COLUMNS
+    from m3l_eval.report.build import curves_display
+
+    rows = pd.DataFrame([{c: None for c in CURVE_SUMMARY_COLUMNS} for _ in range(3)])
+    rows = rows.assign(method="m3l", deterministic=True, axis="vision", side="", unit="sigma", rates="",
+                       normalized_auc=0.5, auc_relative_to_clean=1.0, break_threshold=0.5, clean_rate=[0.95, 0.3, 0.9],
+                       clean_low=[0.8, 0.2, 0.7], clean_high=[0.99, 0.42, 0.97],
+                       breaking_severity=[0.2, 0.0, np.nan], worst_x=0.5, worst_rate=0.1, worst_low=0.0, worst_high=0.3)
+    assert list(curves_display(rows)["breaks at"]) == ["0.2 (<0.5)", "below at clean (<0.5)", "- (<0.5)"]
