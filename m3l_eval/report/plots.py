@@ -62,7 +62,8 @@ def plot_curves(points: pd.DataFrame, x: str = "x", title: str = "") -> plt.Figu
         # Tick labels name the plotted quantity: variances on a variance axis (the levels are sigmas).
         labels = ticks["variance_tick"] if x == "variance" else ticks["tick"]
         if x == "variance" or (labels != ticks[x].map(lambda v: f"{v:g}")).any():
-            ax.set_xticks(ticks[x], labels, rotation=30, fontsize=7)
+            ax.set_xticks(ticks[x], spaced_tick_labels(ticks[x].to_numpy(float), list(labels)),
+                          rotation=30, fontsize=7)
         ax.set_xlabel(x_label(data["unit"].iloc[0], x), fontsize=8)
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.02, 1.02)
@@ -73,6 +74,27 @@ def plot_curves(points: pd.DataFrame, x: str = "x", title: str = "") -> plt.Figu
     fig.suptitle(f"{title}  (bands: {'; '.join(bands)})" if title else f"bands: {'; '.join(bands)}", fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def spaced_tick_labels(positions, labels, min_gap: float = 0.07) -> list[str]:
+    """The labels with those blanked that would print over a neighbour: a label is kept only when it
+    lies at least ``min_gap`` of the axis' range from the last one kept. The first and the last
+    (clean and the strongest level) are always kept; every tick keeps its grid line and marker."""
+    positions = np.asarray(positions, float)
+    span = float(positions.max() - positions.min()) if len(positions) else 0.0
+    if span <= 0:
+        return list(labels)
+    gap = min_gap * span
+    kept = [0]
+    for i in range(1, len(positions)):
+        if positions[i] - positions[kept[-1]] >= gap:
+            kept.append(i)
+    last = len(positions) - 1
+    if kept[-1] != last:
+        while len(kept) > 1 and positions[last] - positions[kept[-1]] < gap:
+            kept.pop()
+        kept.append(last)
+    return [text if i in kept else "" for i, text in enumerate(labels)]
 
 
 def curve_line_data(points: pd.DataFrame, x: str = "x") -> pd.DataFrame:

@@ -60,9 +60,20 @@ def test_curve_lines_and_bands_are_the_cell_estimates_and_intervals(analysis, x)
     assert "two-level bootstrap" in fig._suptitle.get_text() and "Wilson" in fig._suptitle.get_text()
     assert ("variance" in ax.get_xlabel()) == (x == "variance") and "sigma" in ax.get_xlabel()
     if x == "variance":  # the tick labels are the variances at their positions, not the levels' sigmas
-        ticks = [(float(t.get_position()[0]), t.get_text()) for t in ax.get_xticklabels()]
+        ticks = [(float(t.get_position()[0]), t.get_text()) for t in ax.get_xticklabels() if t.get_text()]
         assert ticks and all(abs(float(text.split("/")[0]) - pos) < 1e-3 * max(pos, 1e-3) for pos, text in ticks)
     plots.plt.close(fig)
+
+
+def test_crowded_tick_labels_are_blanked_but_clean_and_the_strongest_level_stay():
+    variances = [0.0, 0.0025, 0.01, 0.04, 0.09, 0.25]  # the noise protocol's vision levels, squared
+    labels = plots.spaced_tick_labels(variances, [f"{v:g}" for v in variances])
+    assert labels == ["0", "", "", "0.04", "0.09", "0.25"]
+    kept = [v for v, text in zip(variances, labels) if text]
+    assert min(np.diff(kept)) >= 0.07 * 0.25
+    # The last label wins over a close neighbour, and labels that do not crowd are all kept.
+    assert plots.spaced_tick_labels([0, 0.5, 0.98, 1.0], list("abcd")) == ["a", "b", "", "d"]
+    assert plots.spaced_tick_labels([0, 1, 2], list("abc")) == ["a", "b", "c"]
 
 
 def test_heatmap_pixels_are_the_cell_estimates(analysis):
