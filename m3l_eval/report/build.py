@@ -25,6 +25,7 @@ import pandas as pd
 
 from m3l_eval.report import plots
 from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, Analysis, analyse, method_sort_key
+from m3l_eval.report.learning import shown_path
 from m3l_eval.report.render import (fmt_ci, fmt_num, fmt_p, fmt_prop, fmt_rate, html_page, html_table, latex_table,
                                     mark, markdown_table)
 
@@ -417,7 +418,7 @@ def _reconstruction_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs)
         name = f"reconstruction_{slug(task, method)}_s{int(row['training_seed'])}"
         fig = plots.plot_reconstructions(panels, title=f"{task} / {method} seed {int(row['training_seed'])}")
         data = pd.DataFrame([{"modality": p["modality"], "examples": len(p["original"]),
-                              "visible_token_fraction": p["visible_fraction"], "checkpoint": str(path)} for p in panels])
+                              "visible_token_fraction": p["visible_fraction"], "checkpoint": shown_path(path)} for p in panels])
         writer.figure(fig, name, data,
                       f"MAE reconstructions ({method}, {task}): original, masked (masked tokens greyed/zeroed; the MAE "
                       f"masks conv features, not pixels), reconstruction; the last stacked frame", "reconstructions")

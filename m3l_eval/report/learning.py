@@ -38,8 +38,8 @@ def _locate(source: str, base_dirs) -> Path | None:
     return None
 
 
-def _shown(path: Path) -> str:
-    """A curve's path for the figure's data: relative to the working directory where it lies under it,
+def shown_path(path: Path) -> str:
+    """A file's path for a figure's data (a curve, a checkpoint): relative to the working directory where it lies under it,
     so a committed figure does not carry the path of the machine that drew it."""
     try:
         return str(path.resolve().relative_to(Path.cwd().resolve()))
@@ -71,7 +71,7 @@ def learning_curves(policies: pd.DataFrame, base_dirs=(".",)) -> tuple[pd.DataFr
             if column not in curve:
                 curve[column] = float("nan")
         curve = curve.assign(task=row.task, method=row.method, training_seed=int(row.training_seed),
-                             policy_digest=row.policy_digest, source=source, curve_csv=_shown(path))
+                             policy_digest=row.policy_digest, source=source, curve_csv=shown_path(path))
         frames.append(curve)
         configs[source] = _read_hyperparameters(path.with_name(Path(source).name))
     columns = ["task", "method", "training_seed", "variant", "policy_digest", "source", "curve_csv", *CURVE_COLUMNS]

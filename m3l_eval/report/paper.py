@@ -24,6 +24,7 @@ import pandas as pd
 
 from m3l_eval.report import plots
 from m3l_eval.report.analysis import CLEAN, MODE, analyse
+from m3l_eval.report.learning import shown_path
 from m3l_eval.report.build import _find_file, _Writer
 from m3l_eval.report.render import fmt_p, fmt_rate
 
@@ -213,7 +214,7 @@ def _fig13(writer, policies, curve_dirs, render, made, skip):
         fig = plots.plot_reconstructions(panels, title=f"Fig. 13: MAE reconstructions, {meta['task']} (m3l seed "
                                                        f"{meta['training_seed']})")
         data = pd.DataFrame([{"modality": p["modality"], "visible_token_fraction": p["visible_fraction"],
-                              "checkpoint": str(path)} for p in panels])
+                              "checkpoint": shown_path(path)} for p in panels])
         writer.figure(fig, "fig13_reconstructions", data,
                       "Fig. 13: original, masked (conv-feature tokens masked; the masked patches greyed / zeroed) and "
                       "reconstructed image and touch", "paper")

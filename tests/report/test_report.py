@@ -126,7 +126,7 @@ def test_latex_marks_significance_only_after_correction(tmp_path):
     assert "| 50.0%* |" in md and "| 15.0%† |" in md
 
 
-def test_learning_curves_and_mae_reconstructions_from_the_stores_checkpoints(tmp_path):
+def test_learning_curves_and_mae_reconstructions_from_the_stores_checkpoints(tmp_path, monkeypatch):
     from m3l_eval.models import ModelSpec, get_method
     from m3l_eval.train.checkpoint import save_checkpoint
 
@@ -145,6 +145,7 @@ def test_learning_curves_and_mae_reconstructions_from_the_stores_checkpoints(tmp
                         ("e2e", 0): "policies/insertion-e2e-s0.safetensors"})
     with ResultsStore(tmp_path / "s.sqlite") as store:
         episodes, runs, policies = read_store_frames(store)
+    monkeypatch.chdir(tmp_path)  # files under the working directory are named relative to it
     result = write_report(tmp_path / "out", episodes, runs, policies, examples=False, curve_dirs=(tmp_path,),
                           log=lambda _: None)
     names = {f.name for f in result.figures}
@@ -153,6 +154,9 @@ def test_learning_curves_and_mae_reconstructions_from_the_stores_checkpoints(tmp
     assert list(drawn["eval_success_rate"]) == [0.0, 0.4, 0.7] and set(drawn["method"]) == {"m3l"}
     rec = pd.read_csv(tmp_path / "out" / "figures" / "reconstruction_insertion_m3l_s0.csv")
     assert list(rec["modality"]) == ["image", "tactile0", "tactile1"]
+    # A committed figure's data names its files relative to the project, not by this machine's paths.
+    assert set(rec["checkpoint"]) == {"policies/insertion-m3l-s0.safetensors"}
+    assert set(drawn["curve_csv"]) == {"policies/insertion-m3l-s0.curve.csv"}
     # 95 % of 3 x 16 tokens masked: int(0.95 * 48) = 45, the image keeps 16 - 15 = 1 of its 16.
     assert rec["visible_token_fraction"].iloc[0] == pytest.approx(1 / 16)
     # The e2e checkpoint named in the store is not there: no curve is drawn for it, and the report says so.
