@@ -395,15 +395,15 @@ def _cmd_report(args) -> int:
             from m3l_eval.envs import UnknownTaskError, get_task
 
             try:
-                names = [get_task(t).name for t in args.task]
+                tasks = [get_task(t).name for t in args.task]
             except UnknownTaskError as err:
                 raise UsageError(str(err)) from None
-            missing = sorted(set(names) - set(episodes["task"]))
+            missing = sorted(set(tasks) - set(episodes["task"]))
             if missing:
                 raise UsageError(f"{args.store} has no episodes of task(s) {', '.join(missing)}"
                                  f"{' in the chosen protocol(s)' if args.protocol else ''}; it holds: "
                                  f"{', '.join(sorted(episodes['task'].unique()))}")
-            episodes = episodes[episodes["task"].isin(names)]
+            episodes = episodes[episodes["task"].isin(tasks)]
         _write_report(store, episodes, Path(args.out), title=args.title or f"m3l-eval report: {Path(args.out).name}",
                       source=str(args.store), level=args.level, alpha=args.alpha, break_threshold=args.break_threshold,
                       noise_x=args.noise_x, examples=not args.no_examples, reconstructions=not args.no_reconstructions,

@@ -176,7 +176,7 @@ def curves_display(curves: pd.DataFrame) -> pd.DataFrame:
 
 
 def _breaks_at(severity: float, threshold: float, clean_high: float) -> str:
-    # A policy already confidently below the threshold when clean has no breaking level to report:
+    # A curve already confidently below the threshold when clean has no level at which it breaks;
     # "breaks at 0" would read as fragility to the mildest perturbation.
     if clean_high < threshold:
         return f"below at clean (<{threshold:g})"

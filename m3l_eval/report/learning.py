@@ -39,8 +39,8 @@ def _locate(source: str, base_dirs) -> Path | None:
 
 
 def shown_path(path: Path) -> str:
-    """A file's path for a figure's data (a curve, a checkpoint): relative to the working directory where it lies under it,
-    so a committed figure does not carry the path of the machine that drew it."""
+    """A file's path for a figure's data (a curve, a checkpoint): relative to the working directory
+    where it lies under it, so a committed figure does not carry the path of the machine that drew it."""
     try:
         return str(path.resolve().relative_to(Path.cwd().resolve()))
     except ValueError:

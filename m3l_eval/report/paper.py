@@ -24,8 +24,8 @@ import pandas as pd
 
 from m3l_eval.report import plots
 from m3l_eval.report.analysis import CLEAN, MODE, analyse
-from m3l_eval.report.learning import shown_path
 from m3l_eval.report.build import _find_file, _Writer
+from m3l_eval.report.learning import shown_path
 from m3l_eval.report.render import fmt_p, fmt_rate
 
 FIG10_BASELINES = ("vision-mae", "e2e", "qi2023", "touch-mae", "m3l-vision", "privileged")
