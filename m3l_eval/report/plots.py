@@ -315,8 +315,11 @@ def plot_observation_examples(examples: list[dict], title: str = "") -> plt.Figu
     axs[0][0].set_title("image", fontsize=8)
     for s in range(n_sensors):
         axs[0][1 + s].set_title(f"touch {s} (shear, pressure)", fontsize=7)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    # tight_layout leaves no room for a suptitle: keep a fixed strip (in inches) above the column
+    # titles, or on a tall grid the figure title prints over them.
+    height = fig.get_figheight()
+    fig.suptitle(title, fontsize=9, y=1 - 0.08 / height, va="top")
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / height))
     return fig
 
 

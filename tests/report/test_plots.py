@@ -155,6 +155,21 @@ def test_tactile_arrows_are_shear_and_their_colour_is_pressure():
     plots.plt.close(fig)
 
 
+@pytest.mark.parametrize("rows", [2, 16])
+def test_the_examples_title_does_not_print_over_the_column_titles(rows):
+    rng = np.random.default_rng(0)
+    examples = [{"label": f"level {i}", "image": rng.uniform(size=(8, 8, 3)), "tactile": rng.normal(size=(6, 32, 32))}
+                for i in range(rows)]
+    fig = plots.plot_observation_examples(examples, title="Fig. 12b/c: insertion under increasing noise")
+    renderer = fig.canvas.get_renderer()
+    title = fig._suptitle.get_window_extent(renderer)
+    for ax in fig.axes[:3]:
+        header = ax.title.get_window_extent(renderer)
+        assert title.y0 > header.y1, (title, header)
+    assert title.y1 <= fig.bbox.y1 + 1  # and the title stays on the figure
+    plots.plt.close(fig)
+
+
 def test_a_config_saved_before_an_option_existed_counts_as_its_default():
     """A run saved before `readout` existed ran with the mean readout: it is the same variant as a new
     run with readout=mean, and only a flatten run stands apart."""
