@@ -818,14 +818,14 @@ def build_parser() -> argparse.ArgumentParser:
     envs.set_defaults(func=_cmd_envs)
 
     expert = sub.add_parser("expert", help="run a task's scripted expert and report its success rate")
-    expert.add_argument("--task", default="insertion", help="task name or gymnasium id (default: insertion)")
+    expert.add_argument("--task", default="insertion_v1", help="task name or gymnasium id (default: insertion_v1)")
     expert.add_argument("--episodes", type=int, default=50, help="episodes to run (default: 50)")
     expert.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed+i")
     expert.add_argument("--pegs", default=None, help="insertion only: 'train', 'heldout' or a peg name")
     expert.set_defaults(func=_cmd_expert)
 
     train = sub.add_parser("train", help="train a policy (PPO, with the joint MAE loss for MAE methods)")
-    train.add_argument("--task", required=True, help="task name, e.g. insertion")
+    train.add_argument("--task", required=True, help="task name, e.g. insertion_v1 (see 'm3l-eval envs')")
     train.add_argument("--method", required=True,
                        help="m3l, m3l-vision, vision-mae, touch-mae, e2e, qi2023, frozen, privileged")
     train.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")

@@ -1,15 +1,21 @@
-"""What does insertion ask of a policy? Two checks that need no pixels.
+"""What does insertion ask of a policy? Checks that need no pixels, on either version of the task.
 
-1. How well must the hole be known? The shipped privileged policy, told the hole's position with a
-   per-episode Gaussian error (sigma per axis, mm), on the same episode seeds for every sigma.
-2. Does it matter *when* the peg goes down? Constant absolute targets that know the hole exactly:
-   straight to the hole and down at once; the same, but held high until step 40 (align first,
-   then down); and down at once over the middle of the hole's range (not knowing it).
+Constant absolute targets that know the hole (or, for the middle, do not), on the same episode seeds
+for every oracle and version:
+- straight down at once over the true hole;
+- down first over the middle of the hole's range (60 steps), then x, y to the hole, z kept low: does
+  a peg pressed down early still slide to the hole? (the reference's 11/30, v0's 0/30);
+- held high for 40 steps over the hole, then down (align first, then down);
+- the same with the hole known to N(0, 3 mm) per axis;
+- a Gaussian policy (std 0.3 in action units) whose mean goes straight down over the true hole;
+- the scripted expert.
+Optionally, the shipped privileged policy told the hole with a per-episode Gaussian error.
 
-    python tools/insertion_oracles.py [--episodes 40] [--sigmas 0 2 3 4 6]
+    python tools/insertion_oracles.py [--task insertion_v1] [--episodes 30] [--first-seed 0] [--sigmas 0 2 4]
 
-Session 6 (40 episodes each): errors of 0/2/3/4/6 mm gave 40/37/34/27/20 successes; straight down
-2/40, align then down 40/40, down over the middle of the range 0/40.
+Measured (30 episodes, seeds 0-29; docs/design-notes.md, "Insertion-v1"): the authors' Insertion-v0
+9 / 11 / 30 / 10 / 13 of 30 on the first five; this project's v0 0 / 0 / 30 / 25 / 13; v1 30 / 23 /
+30 / 28 / 29, and the expert 30/30 on both versions.
 """
 
 from __future__ import annotations
@@ -18,25 +24,24 @@ import argparse
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 import m3l_eval.envs  # noqa: F401  (registers the tasks)
-from m3l_eval.envs.experts import InsertionExpert
-from m3l_eval.train.checkpoint import load_agent
-
-FIRST_SEED = 95_000  # outside training resets and the model cards' seeds
-ALIGN_STEPS = 40  # steps held high before going down: time for the gripper to get over the hole
-HIGH_Z, LOW_Z = 0.12, 0.02  # the peg's tip above every holder; the bottom of the workspace
+from m3l_eval.envs import get_task
+from m3l_eval.envs.insertion_oracles import ORACLES, run_oracle
 
 
-def privileged_with_hole_error(policy_path: str, sigma_mm: float, episodes: int) -> int:
-    agent, _ = load_agent(policy_path, expect_task="insertion")
-    env = gym.make("m3l_eval/Insertion-v0", obs_keys=("state",))
+def privileged_with_hole_error(policy_path: str, task: str, sigma_mm: float, episodes: int, first_seed: int) -> int:
+    import torch
+
+    from m3l_eval.train.checkpoint import load_agent
+
+    agent, _ = load_agent(policy_path, expect_task=task)
+    env = gym.make(get_task(task).env_id, obs_keys=("state",))
     rng, wins = np.random.default_rng(0), 0
     for ep in range(episodes):
-        obs, info = env.reset(seed=FIRST_SEED + ep)
+        obs, info = env.reset(seed=first_seed + ep)
         error = rng.normal(0.0, sigma_mm / 1000.0, 2)
-        for _ in range(300):
+        for _ in range(env.spec.max_episode_steps):
             state = obs["state"].copy()
             state[-3:-1] += error  # the state ends with the hole's target position (x, y, z)
             with torch.no_grad():
@@ -49,36 +54,24 @@ def privileged_with_hole_error(policy_path: str, sigma_mm: float, episodes: int)
     return wins
 
 
-def constant_targets(mode: str, episodes: int) -> int:
-    env = gym.make("m3l_eval/Insertion-v0", obs_keys=("state",))
-    wins = 0
-    for ep in range(episodes):
-        _, info = env.reset(seed=FIRST_SEED + ep)
-        x, y = info["factors"]["hole_offset"] if mode != "middle, down at once" else (0.025, 0.025)
-        for t in range(300):
-            z = HIGH_Z if mode == "align, then down" and t < ALIGN_STEPS else LOW_Z
-            _, _, terminated, truncated, info = env.step(InsertionExpert.to_action(np.array([x, y, z])))
-            if terminated or truncated:
-                break
-        wins += bool(info["is_success"])
-    env.close()
-    return wins
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--sigmas", type=float, nargs="*", default=[0, 2, 3, 4, 6])
-    parser.add_argument("--policy", default="policies/insertion-privileged-s0.safetensors")
+    parser.add_argument("--task", action="append", help="insertion task(s) (default: insertion and insertion_v1)")
+    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--sigmas", type=float, nargs="*", default=[], help="privileged policy's hole error (mm)")
+    parser.add_argument("--policy", default="policies/insertion_v1-privileged-s0.safetensors")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    print(f"privileged policy told the hole with an error (episode seeds {FIRST_SEED}+, {args.episodes} each):")
+    tasks = args.task or ["insertion", "insertion_v1"]
+    print(f"episode seeds {args.first_seed}-{args.first_seed + args.episodes - 1}, successes of {args.episodes}:")
+    print(f"  {'oracle':36s}" + "".join(f"{t:>14s}" for t in tasks))
+    for oracle in ORACLES:
+        wins = [sum(run_oracle(oracle, t, args.episodes, args.first_seed)) for t in tasks]
+        print(f"  {oracle:36s}" + "".join(f"{w:>14d}" for w in wins), flush=True)
     for sigma in args.sigmas:
-        print(f"  sigma {sigma:g} mm per axis: {privileged_with_hole_error(args.policy, sigma, args.episodes)}"
-              f"/{args.episodes}", flush=True)
-    print("constant targets:")
-    for mode in ("straight down at once", "align, then down", "middle, down at once"):
-        print(f"  {mode}: {constant_targets(mode, args.episodes)}/{args.episodes}", flush=True)
+        for t in tasks[-1:]:
+            wins = privileged_with_hole_error(args.policy, t, sigma, args.episodes, args.first_seed)
+            print(f"  privileged told the hole +- {sigma:g} mm ({t}): {wins}/{args.episodes}", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ import numpy as np
 
 from m3l_eval.envs import door as door_task
 from m3l_eval.envs import insertion as ins
-from m3l_eval.envs.pegs import HOLDER_STYLES
 
 
 class InsertionExpert:
@@ -27,7 +26,7 @@ class InsertionExpert:
     def __call__(self, observation=None) -> np.ndarray:
         env = self.env
         peg, grip, target = env.peg_position(), env.gripper_position(), env.target
-        holder = HOLDER_STYLES[env.holder]
+        holder = env.holder_styles[env.holder]
         error_xy = target[:2] - peg[:2]
         goal = grip.copy()
         goal[:2] = grip[:2] + error_xy
@@ -41,10 +40,13 @@ class InsertionExpert:
                 goal[2] = grip[2] - (peg[2] - target[2]) - self.push_depth
         else:
             goal[2] = grip[2] - (peg[2] - target[2]) - self.push_depth
-        return self.to_action(goal)
+        return env.action_for_target(goal)
 
     @staticmethod
-    def to_action(gripper_target: np.ndarray) -> np.ndarray:
+    def to_action(gripper_target: np.ndarray, env=None) -> np.ndarray:
+        """The action for a gripper target: in `env`'s workspace (any version), or v0's."""
+        if env is not None:
+            return env.unwrapped.action_for_target(gripper_target)
         span = ins.WORKSPACE_HIGH - ins.WORKSPACE_LOW
         return np.clip(2.0 * (gripper_target - ins.WORKSPACE_LOW) / span - 1.0, -1.0, 1.0).astype(np.float32)
 
@@ -78,7 +80,7 @@ class DoorExpert:
         return np.clip(step, -1.0, 1.0).astype(np.float32)
 
 
-EXPERTS = {"insertion": InsertionExpert, "door": DoorExpert}
+EXPERTS = {"insertion": InsertionExpert, "insertion_v1": InsertionExpert, "door": DoorExpert}
 
 
 def scripted_observations(env, task: str, steps: int):

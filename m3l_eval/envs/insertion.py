@@ -1,4 +1,9 @@
-"""`m3l_eval/Insertion-v0`: visuo-tactile peg insertion with a two-finger gripper.
+"""`m3l_eval/Insertion-v1` (and `-v0`): visuo-tactile peg insertion with a two-finger gripper.
+
+v1 changes the peg's contacts with the holder so that a peg pressed down beside the hole still
+slides toward it, as in the authors' environment: a broad landing block around the hole (35 mm
+walls), soft, low friction on the peg-holder pairs (0.3) and a light press (the target's floor
+10 mm below the inserted pose). v0 stays as it was, so its policies and stores keep their meaning.
 
 Action: Box(-1, 1, (3,)), the absolute xyz target of the gripper, mapped linearly to the workspace.
 Observation: `image` uint8 (64, 64, 3) from the camera `scene_cam`; `tactile` float32 (6, 32, 32),
@@ -39,7 +44,7 @@ FRAME_SKIP = 3  # physics steps per action (the reference's skip_frame=2 as pass
 HOLE_OFFSET_RANGE = (0.0, 0.05)  # x and y of the hole, as in the reference
 START_RANGE = (-0.1, 0.1)  # x and y of the gripper at the start, as in the reference
 START_HEIGHT = 0.13  # gripper z at the start: the peg's tip ~45 mm above the tallest holder
-WORKSPACE_LOW = np.array([-0.15, -0.15, 0.02])
+WORKSPACE_LOW = np.array([-0.15, -0.15, scene.V0.workspace_floor])  # v0's; an env's own is `workspace_low`
 WORKSPACE_HIGH = np.array([0.20, 0.20, 0.17])
 PEG_SETS = {"train": TRAIN_PEGS, "heldout": HELDOUT_PEGS}
 HOLDER_SETS = {"any": tuple(HOLDER_STYLES)}
@@ -62,17 +67,23 @@ FACTORS = {
 }
 
 
-@functools.lru_cache(maxsize=2)
-def _compiled_model(image_size: int) -> mujoco.MjModel:
-    return scene.build_model(image_size)
+@functools.lru_cache(maxsize=4)
+def _compiled_model(image_size: int, version: str) -> mujoco.MjModel:
+    return scene.build_model(image_size, scene.DYNAMICS[version])
 
 
 class InsertionEnv(TactileTaskEnv):
+    """`m3l_eval/Insertion-v0`; `InsertionV1Env` is v1."""
+
     camera_name = scene.CAMERA
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(round(1 / (0.002 * FRAME_SKIP)))}
+    dynamics = scene.V0
 
     def __init__(self, image_size: int = 64, obs_keys=("image", "tactile"), render_mode: str | None = None):
-        self._setup(_compiled_model(int(image_size)), image_size, obs_keys, render_mode)
+        self._setup(_compiled_model(int(image_size), self.dynamics.version), image_size, obs_keys, render_mode)
+        self.workspace_low = np.array([*WORKSPACE_LOW[:2], self.dynamics.workspace_floor])
+        self.workspace_high = WORKSPACE_HIGH.copy()
+        self.holder_styles = scene.holder_styles(self.dynamics)
         m = self.model
         self._grip_qpos = np.array([m.joint(n).qposadr[0] for n in scene.NAMES.gripper_joints])
         self._grip_dof = np.array([m.joint(n).dofadr[0] for n in scene.NAMES.gripper_joints])
@@ -190,7 +201,7 @@ class InsertionEnv(TactileTaskEnv):
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -1.0, 1.0)
         m, d = self.model, self.data
-        d.ctrl[self._grip_act] = WORKSPACE_LOW + (action + 1.0) / 2.0 * (WORKSPACE_HIGH - WORKSPACE_LOW)
+        d.ctrl[self._grip_act] = self.target_for_action(action)
         # Sensors are only read after the last physics step of the action: skip them before it.
         m.opt.disableflags |= _SENSOR_OFF
         mujoco.mj_step(m, d, nstep=FRAME_SKIP - 1)
@@ -200,6 +211,16 @@ class InsertionEnv(TactileTaskEnv):
         success = distance < SUCCESS_DISTANCE
         reward = -np.log(100.0 * distance + 1.0) + (SUCCESS_BONUS if success else 0.0)
         return self._observation(), float(reward), bool(success), False, self._info(distance)
+
+    # ---- the action's map to gripper targets ----------------------------------------------------
+    def target_for_action(self, action: np.ndarray) -> np.ndarray:
+        """The gripper's xyz servo target for an action in [-1, 1]^3."""
+        return self.workspace_low + (np.asarray(action) + 1.0) / 2.0 * (self.workspace_high - self.workspace_low)
+
+    def action_for_target(self, gripper_target: np.ndarray) -> np.ndarray:
+        """The action whose servo target is `gripper_target`, clipped to the workspace."""
+        span = self.workspace_high - self.workspace_low
+        return np.clip(2.0 * (np.asarray(gripper_target) - self.workspace_low) / span - 1.0, -1.0, 1.0).astype(np.float32)
 
     # ---- read-outs -------------------------------------------------------------------------------
     def peg_position(self) -> np.ndarray:
@@ -226,3 +247,9 @@ class InsertionEnv(TactileTaskEnv):
 
     def _info(self, distance: float) -> dict:
         return {"is_success": distance < SUCCESS_DISTANCE, "distance": distance}
+
+
+class InsertionV1Env(InsertionEnv):
+    """`m3l_eval/Insertion-v1`: a pressed peg slides on a broad holder block toward the hole."""
+
+    dynamics = scene.V1

@@ -9,7 +9,7 @@ means one renderer context and no recompilation per episode.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -29,6 +29,27 @@ TABLE_RGBA = (0.78, 0.72, 0.62, 1.0)
 SERVO_MAX_FORCE = 20.0  # N: a compliant wrist; a push this hard on the peg stays under the grasp's friction
 SLIDE_KP = 300.0
 SLIDE_KV = 25.0
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """What differs between the task's versions at the peg's contacts (Gymnasium's rule: changed
+    dynamics, new version). `docs/design-notes.md` ("Insertion-v1") has the measurements."""
+
+    version: str
+    holder_wall_thickness: float | None  # every holder's walls this thick (a broad landing block), or each style's own
+    # Peg-holder contacts as explicit pairs with this sliding friction and this friction solref
+    # (time constant, damping ratio): a longer time constant damps slip less, so a pressed peg creeps
+    # along the holder under a sideways pull, while the grasp keeps the global, hard friction.
+    # None: dynamic contacts with the geoms' own friction (the larger of the two, 1.0).
+    holder_friction: tuple[float, tuple[float, float]] | None
+    workspace_floor: float  # gripper z at the action -1: how far below the inserted pose it can push
+
+
+V0 = Dynamics("v0", holder_wall_thickness=None, holder_friction=None, workspace_floor=0.02)
+V1 = Dynamics("v1", holder_wall_thickness=35e-3, holder_friction=(0.3, (0.1, 1.0)), workspace_floor=0.034)
+DYNAMICS = {d.version: d for d in (V0, V1)}
+PLINTH_MARGIN = 16e-3  # a raised holder's plinth reaches this far beyond its walls
 
 
 @dataclass(frozen=True)
@@ -60,7 +81,14 @@ def wall_quat(yaw: float, tilt: float) -> list[float]:
     return out.tolist()
 
 
-def build_spec(image_size: int = 64) -> mujoco.MjSpec:
+def holder_styles(dynamics: Dynamics = V0) -> dict:
+    """The holder styles as this version builds them (v1: every wall `holder_wall_thickness` thick)."""
+    if dynamics.holder_wall_thickness is None:
+        return dict(HOLDER_STYLES)
+    return {k: replace(v, wall_thickness=dynamics.holder_wall_thickness) for k, v in HOLDER_STYLES.items()}
+
+
+def build_spec(image_size: int = 64, dynamics: Dynamics = V0) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.modelname = "m3l_insertion"
     spec.option.timestep = 0.002
@@ -109,8 +137,9 @@ def build_spec(image_size: int = 64) -> mujoco.MjSpec:
             mesh.needsdf = True  # the tactile sensor samples depth through the mesh's SDF
             body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, **common)
 
+    styles = holder_styles(dynamics)
     for i, shape in enumerate(PEG_SHAPES.values()):
-        for j, style in enumerate(HOLDER_STYLES.values()):
+        for j, style in enumerate(styles.values()):
             body = world.add_body(name=holder_body(shape.name, style.name), pos=[-2.0 - 0.3 * j, 0.3 * i, 0])
             for k, wall in enumerate(hole_walls(shape, style)):
                 body.add_geom(name=f"{body.name}_wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -118,12 +147,29 @@ def build_spec(image_size: int = 64) -> mujoco.MjSpec:
                               quat=wall_quat(wall.yaw, wall.tilt), rgba=style.rgba,
                               friction=[0.6, 0.005, 0.0001])
             if style.base_height > 0:
-                reach = float(np.abs(shape.polygon).max()) + 3 * style.wall_thickness
+                reach = float(np.abs(shape.polygon).max()) + style.wall_thickness + PLINTH_MARGIN
                 body.add_geom(name=f"{body.name}_base", type=mujoco.mjtGeom.mjGEOM_BOX,
                               size=[reach, reach, style.base_height / 2], pos=[0, 0, style.base_height / 2],
                               rgba=style.rgba, friction=[0.6, 0.005, 0.0001])
+    if dynamics.holder_friction is not None:
+        _add_holder_pairs(spec, styles, *dynamics.holder_friction)
     return spec
 
 
-def build_model(image_size: int = 64) -> mujoco.MjModel:
-    return build_spec(image_size).compile()
+def _add_holder_pairs(spec: mujoco.MjSpec, styles: dict, friction: float, solreffriction) -> None:
+    """Each peg against each geom of its own holders as an explicit pair (the body pair's dynamic
+    contacts excluded). `impratio` and the cone are global and the grasp needs them hard, so the
+    holder's slipperiness lives here, per pair."""
+    for shape in PEG_SHAPES:
+        peg = peg_body(shape)
+        for style in styles:
+            holder = holder_body(shape, style)
+            spec.add_exclude(bodyname1=peg, bodyname2=holder)
+            for geom in spec.body(holder).geoms:
+                spec.add_pair(geomname1=peg, geomname2=geom.name, condim=4,
+                              friction=[friction, friction, 0.005, 0.0001, 0.0001],
+                              solref=list(spec.default.geom.solref), solreffriction=list(solreffriction))
+
+
+def build_model(image_size: int = 64, dynamics: Dynamics = V0) -> mujoco.MjModel:
+    return build_spec(image_size, dynamics).compile()

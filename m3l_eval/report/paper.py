@@ -80,7 +80,8 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
         log(f"skipped {name}: {why}")
 
     # Fig. 10
-    rows = curves[curves["task"] == "insertion"]
+    insertion = _insertion_task(curves)
+    rows = curves[curves["task"] == insertion]
     if "m3l" not in set(rows["method"]) or not set(rows["method"]) & set(FIG10_BASELINES):
         skip("fig10", "needs learning curves (curve CSVs beside checkpoints in the store) of insertion m3l and at "
                       f"least one baseline of {', '.join(FIG10_BASELINES)}; found "
@@ -93,8 +94,8 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
         made("fig10")
 
     # Fig. 11
-    rows = curves[curves["task"].isin(("insertion", "door")) & curves["method"].isin(("m3l", "touch-mae"))]
-    tasks = [t for t in ("insertion", "door") if {"m3l", "touch-mae"} <= set(rows.loc[rows["task"] == t, "method"])]
+    rows = curves[curves["task"].isin((insertion, "door")) & curves["method"].isin(("m3l", "touch-mae"))]
+    tasks = [t for t in (insertion, "door") if {"m3l", "touch-mae"} <= set(rows.loc[rows["task"] == t, "method"])]
     if not tasks:
         skip("fig11", "needs learning curves of m3l and touch-mae on insertion or door; found "
                       f"{sorted(set(zip(rows['task'], rows['method']))) or 'none'}")
@@ -129,6 +130,22 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     return result
 
 
+INSERTION_TASKS = ("insertion_v1", "insertion")  # the paper's central task, newest version first
+
+
+def _insertion_task(curves) -> str:
+    """The insertion version the learning-curve figures draw: the newest with m3l curves (v0 when none has)."""
+    for task in INSERTION_TASKS:
+        if "m3l" in set(curves.loc[curves["task"] == task, "method"]):
+            return task
+    return INSERTION_TASKS[-1]
+
+
+def _insertion_first(task: str) -> tuple:
+    """Sort key: insertion's versions first (newest first), then the other tasks by name."""
+    return (INSERTION_TASKS.index(task) if task in INSERTION_TASKS else len(INSERTION_TASKS), task)
+
+
 def _noise_panels(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
     """Per task whose Gaussian-noise cells hold m3l and a baseline: (protocol, task, points), the
     paper's insertion panel first; a task with several noise protocols gives the one named "noise",
@@ -145,7 +162,7 @@ def _noise_panels(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
                 best[task] = (score, protocol, group)
     if not best:
         return [], sorted(set(zip(noise["protocol"], noise["method"])))
-    tasks = sorted(best, key=lambda t: (t != "insertion", t))
+    tasks = sorted(best, key=_insertion_first)
     return [(best[t][1], t, best[t][2]) for t in tasks], None
 
 
@@ -200,7 +217,7 @@ def _fig13(writer, policies, curve_dirs, render, made, skip):
     if not render:
         skip("fig13", "rendering disabled (--no-render)")
         return
-    candidates = candidates.assign(_ins=candidates["task"] != "insertion").sort_values(["_ins", "training_seed"])
+    candidates = candidates.assign(_ins=candidates["task"].map(_insertion_first)).sort_values(["_ins", "training_seed"])
     for row in candidates.itertuples():
         path = _find_file(row.source, curve_dirs)
         if path is None:

@@ -24,7 +24,7 @@ from m3l_eval.train.checkpoint import file_digest, read_metadata
 from m3l_eval.train.run_files import STATE, SUFFIX, paths_for
 
 CARD_FIRST_SEED = 2_000_000  # in-domain test seeds: used by neither training resets nor its evaluations
-AIM = {"insertion": 0.7}
+AIM = {"insertion": 0.7, "insertion_v1": 0.7}
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Insertion-v0 speed, one env on one core: steps/s with image + touch at 64x64, and reset time.
+"""Insertion speed, v0 and v1 side by side, one env on one core: steps/s with image + touch at
+64x64, and reset time. v1's explicit peg-holder pairs must cost no more than v0's dynamic contacts.
 
 Run: pytest tests/benchmarks --benchmark-only --benchmark-columns=mean,stddev,ops,rounds
 """
@@ -8,9 +9,9 @@ import pytest
 from speed import bench_resets, bench_steps
 
 
-@pytest.fixture(scope="module")
-def env():
-    env = gym.make("m3l_eval/Insertion-v0")
+@pytest.fixture(scope="module", params=["m3l_eval/Insertion-v0", "m3l_eval/Insertion-v1"])
+def env(request):
+    env = gym.make(request.param)
     for peg in ("train", "heldout"):  # settle every grasp once, as a long run would have
         for seed in range(40):
             env.reset(seed=seed, options={"peg": peg})

@@ -14,6 +14,8 @@ from rollouts import rollout
 TASKS = {
     "insertion": ("m3l_eval/Insertion-v0", {"peg": "hexagon", "peg_rgba": [0.1, 0.3, 0.9, 1.0],
                                             "camera": {"azimuth": 15}}),
+    "insertion_v1": ("m3l_eval/Insertion-v1", {"peg": "hexagon", "peg_rgba": [0.1, 0.3, 0.9, 1.0],
+                                                  "camera": {"azimuth": 15}}),
     "door": ("m3l_eval/Door-v0", {"placement": "generalization", "door_rgba": [0, 0, 1, 1],
                                   "handle_rgba": [1, 0, 0, 1], "camera": {"azimuth": 15}}),
     "cube": ("m3l_eval/HandCube-v0", {"object_colour": "heldout:red", "camera": {"azimuth": 30}, "initial_yaw": 1.0}),

@@ -318,3 +318,18 @@ def test_cells_a_policy_cannot_see_are_left_out_with_a_note(store_frames):
     assert set(a.cells.loc[a.cells["method"] == "m3l", "cell"]) == set(RATES["m3l"])
     notes = [w for w in a.warnings if "e2e" in w and "left out" in w]
     assert len(notes) == 1 and "270 episodes of axes vision" in notes[0]  # 3 seeds x 3 levels x 30 and "reads tactile" in notes[0]
+
+
+def test_insertion_versions_are_never_pooled_under_one_task(tmp_path):
+    # The same method and training seed on v0 and on v1, one store: the cell table keeps two rows
+    # per cell, one per task name, each with only its own episodes.
+    path = tmp_path / "s.sqlite"
+    cells = {"{}": NOISE_CELLS["{}"]}
+    fill_store(path, {"m3l": {"{}": 0.0}}, episodes=20, rng=1, task="insertion", cells=cells)
+    fill_store(path, {"m3l": {"{}": 1.0}}, episodes=20, rng=2, task="insertion_v1", cells=cells)
+    with ResultsStore(path) as store:
+        table = cell_table(store.episodes())
+    by_task = table.set_index("task")
+    assert set(by_task.index) == {"insertion", "insertion_v1"}
+    assert by_task.loc["insertion", "successes"] == 0 and by_task.loc["insertion", "episodes"] == 20
+    assert by_task.loc["insertion_v1", "successes"] == 20 and by_task.loc["insertion_v1", "episodes"] == 20
