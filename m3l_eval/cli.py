@@ -124,6 +124,9 @@ def _cmd_train(args) -> int:
     if cfg.readout not in method.readouts:
         raise UsageError(f"--method {args.method} offers readout {', '.join(method.readouts)} only, "
                          f"got readout={cfg.readout}; drop the --set readout value")
+    if cfg.stem_norm and not method.token_stems:
+        raise UsageError(f"stem_norm normalises the MAE encoder's stem tokens, which --method {args.method} does not "
+                         "have; drop --set stem_norm (the MAE methods and e2e take it)")
     if not cfg.ppo_trains_encoder and not method.mae_loss:
         raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
                          "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")

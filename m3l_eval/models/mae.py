@@ -41,6 +41,10 @@ class MAEArchitecture:
     mask_ratio: float = 0.95
     tactile_weight: float = 10.0
     grid: int = GRID  # tokens per side per modality
+    # Layer-normalise each stem token before the positions and modality embeddings are added. Why: a
+    # default-initialised stem's tokens are ~1 % of those embeddings, so an untrained encoder's output
+    # hardly depends on the input (docs/design-notes.md, session 6). Off by default (the paper has none).
+    stem_norm: bool = False
 
     def architecture(self) -> dict:
         """This object's MAEArchitecture values, to build another of the family from."""
@@ -85,6 +89,9 @@ class MultimodalMAE(nn.Module):
         self.register_buffer("pos", sincos_2d(cfg.grid, cfg.dim), persistent=False)
         self.register_buffer("decoder_pos", sincos_2d(cfg.grid, cfg.decoder_dim), persistent=False)
         self.modality_embed = nn.Embedding(len(self.modalities), cfg.dim)
+        # One norm per stem (the tactile sensors share theirs, as they share the stem).
+        self.image_norm = nn.LayerNorm(cfg.dim) if cfg.stem_norm and cfg.use_image else None
+        self.tactile_norm = nn.LayerNorm(cfg.dim) if cfg.stem_norm and cfg.n_tactile else None
         self.decoder_modality_embed = nn.Embedding(len(self.modalities), cfg.decoder_dim)
         self.encoder = Transformer(cfg.dim, cfg.depth, cfg.heads, cfg.mlp_dim)
         self.to_decoder = nn.Linear(cfg.dim, cfg.decoder_dim)
@@ -113,8 +120,12 @@ class MultimodalMAE(nn.Module):
         chosen = range(len(self.modalities)) if modalities is None else modalities
         parts = []
         for m in chosen:
-            stem = self.image_stem if self.modalities[m] == "image" else self.tactile_stem
-            parts.append(stem(inputs[m]) + self.pos + self.modality_embed.weight[m])
+            image = self.modalities[m] == "image"
+            stem, norm = (self.image_stem, self.image_norm) if image else (self.tactile_stem, self.tactile_norm)
+            content = stem(inputs[m])
+            if norm is not None:
+                content = norm(content)
+            parts.append(content + self.pos + self.modality_embed.weight[m])
         return torch.cat(parts, dim=1)
 
     # ---- masking ------------------------------------------------------------------------------------

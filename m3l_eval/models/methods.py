@@ -36,6 +36,12 @@ class Method:
     description: str
     readouts: tuple[str, ...] = ("mean",)  # the token readouts its extractor offers
 
+    @property
+    def token_stems(self) -> bool:
+        """Whether its encoder is the MultimodalMAE's (conv stems into a token grid): what the
+        token options (`readout=flatten`, `stem_norm`) act on."""
+        return "flatten" in self.readouts
+
 
 def _mae(spec: ModelSpec, use_image: bool, use_touch: bool) -> MultimodalMAE:
     return MultimodalMAE(MAEConfig(use_image=use_image, n_tactile=spec.n_tactile if use_touch else 0,

@@ -115,7 +115,7 @@ def _is_number(value) -> bool:
 
 
 # Fields of ModelSpec that the first checkpoints were written without: they take ModelSpec's defaults.
-_SPEC_ADDED_LATER = {"readout", "ppo_trains_encoder", "feature_norm"}
+_SPEC_ADDED_LATER = {"readout", "ppo_trains_encoder", "feature_norm", "stem_norm"}
 
 
 def _check_model_spec(path, spec: dict, method: str) -> None:
@@ -144,7 +144,7 @@ def _check_model_spec(path, spec: dict, method: str) -> None:
         raise _damaged(path, f"model_spec: log_std_init must be a finite number, got {spec['log_std_init']!r}")
     if spec.get("readout", "mean") not in READOUTS:
         raise _damaged(path, f"model_spec: readout must be {' or '.join(READOUTS)}, got {spec.get('readout')!r}")
-    for key in ("ppo_trains_encoder", "feature_norm"):
+    for key in ("ppo_trains_encoder", "feature_norm", "stem_norm"):
         if not isinstance(spec.get(key, True), bool):
             raise _damaged(path, f"model_spec: {key} must be true or false, got {spec[key]!r}")
     if spec["encoder"] is not None and not isinstance(spec["encoder"], dict):

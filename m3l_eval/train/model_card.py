@@ -135,7 +135,7 @@ def _train_command(meta: dict) -> str:
 def _config_summary(cfg: dict) -> str:
     """The values that decide a run, as trained (a preset can change after a policy ships)."""
     keys = ["n_envs", "rollout", "batch_size", "epochs", "lr", "frame_stack", "dim", "depth", "grid",
-            "mae_batch_size", "mask_ratio", "log_std_init", "readout", "feature_norm"]
+            "mae_batch_size", "mask_ratio", "log_std_init", "readout", "feature_norm", "stem_norm"]
     return ", ".join(f"{k} {cfg[k]}" for k in keys if k in cfg)
 
 

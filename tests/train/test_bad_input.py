@@ -295,7 +295,7 @@ def test_train_set_refuses_impossible_values_before_anything_starts(tmp_path, ca
 
 
 @pytest.mark.parametrize("pair", ["dim=128", "heads=4", "stem_widths=8,8,8", "frame_stack=2",
-                                  "readout=flatten", "feature_norm=true", "log_std_init=-1"])
+                                  "readout=flatten", "feature_norm=true", "stem_norm=true", "log_std_init=-1"])
 def test_resume_refuses_a_set_that_changes_the_saved_model(good, capsys, no_training, pair):
     argv = ["train", "--task", "insertion", "--method", "privileged", "--out", str(good), "--resume", "--set", pair]
     assert main(argv) == 2
@@ -347,3 +347,11 @@ def test_resume_of_another_task_method_or_seed_is_one_line_before_anything_start
         assert main(["train", *argv, "--out", str(good), "--resume"]) == 2
         assert fragment in _one_line(capsys)
     assert not no_training
+
+
+@pytest.mark.parametrize("method", ["qi2023", "privileged"])
+def test_stem_norm_is_refused_by_methods_without_token_stems(tmp_path, capsys, no_training, method):
+    out = tmp_path / "run.safetensors"
+    assert main(["train", "--task", "door", "--method", method, "--out", str(out), "--set", "stem_norm=true"]) == 2
+    err = _one_line(capsys)
+    assert "stem_norm" in err and method in err and not list(tmp_path.iterdir())

@@ -231,3 +231,21 @@ def test_feature_norm_shows_the_heads_how_their_features_vary(method):
         assert torch.allclose(seen.std(0, unbiased=False).mean(), torch.tensor(1.0), atol=0.02)
         spread = {name: agent.critic(agent.features(obs)).std() for name, agent in (("plain", plain), ("normed", normed))}
     assert spread["normed"] > 50 * spread["plain"], spread  # measured: 0.60 vs 0.0011
+
+
+@pytest.mark.parametrize("method", ["m3l", "e2e"])
+def test_stem_norm_lets_an_untrained_encoder_see_its_input(method):
+    """Layer-normalised stem tokens have the scale of the positions they are added to, so the pooled
+    features of an untrained agent vary over observations far more than with the raw stem (whose
+    tokens are ~1 % of the embeddings); the option builds a model of its own, saved in its spec."""
+    torch.manual_seed(0)
+    plain = get_method(method).build(ModelSpec(method=method, **TINY))
+    torch.manual_seed(0)
+    normed = get_method(method).build(ModelSpec(method=method, stem_norm=True, **TINY))
+    assert normed.extractor.mae.image_norm is not None and plain.extractor.mae.image_norm is None
+    obs = {k: v for k, v in _obs(batch=64).items() if k in METHODS[method].obs_keys}
+    with torch.no_grad():
+        relative = {name: (f.std(0).mean() / f.abs().mean()).item()
+                    for name, f in (("plain", plain.extractor(obs)), ("normed", normed.extractor(obs)))}
+    # measured: 6.4x here (0.016 vs 0.0024); on 64 insertion resets at the cpu sizes 8x (0.011 vs 0.0013)
+    assert relative["normed"] > 4 * relative["plain"], relative
