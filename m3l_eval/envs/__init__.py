@@ -1,5 +1,7 @@
 """MuJoCo tasks, registered with gymnasium on import (ids under the `m3l_eval/` namespace)."""
 
+import warnings
+
 from m3l_eval.envs.door import DOOR_COLOURS as _DOOR_COLOURS
 from m3l_eval.envs.door import FACTORS as _DOOR_FACTORS
 from m3l_eval.envs.door import PLACEMENTS as _DOOR_PLACEMENTS
@@ -9,6 +11,12 @@ from m3l_eval.envs.insertion import FACTORS as _INSERTION_FACTORS
 from m3l_eval.envs.insertion import PEG_COLOURS as _PEG_COLOURS
 from m3l_eval.envs.insertion import PEG_SETS as _PEG_SETS
 from m3l_eval.envs.registry import TASKS, TaskSpec, UnknownTaskError, get_task, register_task
+
+# Insertion-v0 is kept on purpose (its policies and stores keep their meaning), so Gymnasium's
+# "out of date, consider v1" notice on every make would only be noise, and it broke the CLI's
+# one-line errors; `m3l-eval envs` says which version is current. (Filtered after gymnasium's
+# import, which installs filters of its own.)
+warnings.filterwarnings("ignore", message=r".*m3l_eval/Insertion-v0 is out of date")
 
 register_task(TaskSpec(
     name="insertion",
