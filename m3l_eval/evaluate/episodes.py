@@ -18,8 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 from m3l_eval.envs import get_task
-from m3l_eval.evaluate.frames import FrameStack, to_policy_units
-from m3l_eval.evaluate.loading import load_policy
+from m3l_eval.evaluate.frames import FrameStack, to_env_units, to_policy_units
+from m3l_eval.evaluate.loading import PolicyOptions, load_policy
 from m3l_eval.evaluate.protocol import Cell, Protocol
 from m3l_eval.perturb.base import episode_rng
 from m3l_eval.signals import check_signals
@@ -33,6 +33,7 @@ class Chunk:
     cell: Cell
     seeds: tuple[int, ...]
     deterministic: bool = True
+    options: PolicyOptions = PolicyOptions()  # how the policy is loaded (trust, labels): as in the parent
 
 
 @dataclass(frozen=True)
@@ -46,19 +47,19 @@ class EpisodeResult:
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_policy(ref: str, stamp):
-    return load_policy(ref)
+def _cached_policy(ref: str, task: str, options: PolicyOptions, stamp):
+    return load_policy(ref, task=task, options=options)
 
 
-def _policy(ref: str):
+def _policy(ref: str, task: str, options: PolicyOptions = PolicyOptions()):
     """A worker's policy, loaded once per file version: a checkpoint rewritten at the same path
     (a resumed training run) is loaded anew, never run with its old weights under its new digest."""
     try:
         stat = os.stat(ref)
         stamp = (stat.st_mtime_ns, stat.st_size, stat.st_ino)
     except OSError:
-        stamp = None  # a built-in policy name
-    return _cached_policy(ref, stamp)
+        stamp = None  # a built-in policy name or a Python reference
+    return _cached_policy(ref, task, options, stamp)
 
 
 _ENV_POOL: dict[tuple[str, tuple[str, ...]], list] = {}
@@ -90,8 +91,8 @@ def _one_torch_thread():
 
 def run_chunk(chunk: Chunk) -> list[EpisodeResult]:
     with _one_torch_thread():
-        return run_episodes(_policy(chunk.policy_ref), chunk.task, chunk.protocol, chunk.cell, chunk.seeds,
-                            chunk.deterministic)
+        return run_episodes(_policy(chunk.policy_ref, chunk.task, chunk.options), chunk.task, chunk.protocol,
+                            chunk.cell, chunk.seeds, chunk.deterministic)
 
 
 def run_episodes(policy, task: str, protocol: Protocol, cell: Cell, seeds, deterministic: bool = True
@@ -106,6 +107,7 @@ def run_episodes(policy, task: str, protocol: Protocol, cell: Cell, seeds, deter
     described = protocol.describe(cell)
 
     n = len(envs)
+    raw = policy.info.observations == "raw"  # the env's own arrays (one frame), else the toolkit's stacks
     stacks = [FrameStack(policy.info.frame_stack) for _ in range(n)]
     perturbations, policy_obs, realized = [], [], []
     for env, seed, stack in zip(envs, seeds, stacks):
@@ -129,6 +131,8 @@ def run_episodes(policy, task: str, protocol: Protocol, cell: Cell, seeds, deter
     while active:
         check_signals()  # Ctrl-C stops a long evaluation even when another thread caught it
         batch = {k: np.stack([policy_obs[i][k] for i in active]) for k in policy.info.obs_keys}
+        if raw:
+            batch = to_env_units(batch)
         actions = policy.act(batch, np.array(active), deterministic, rngs)
         still = []
         for row, i in enumerate(active):

@@ -16,6 +16,16 @@ def to_policy_units(obs: dict[str, np.ndarray], keys) -> dict[str, np.ndarray]:
     return out
 
 
+def to_env_units(batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A batch of one-frame stacks (B, 1, ...) back in the env's own units, without the frame axis:
+    image uint8 in 0-255 (a perturbed frame rounded; a clean one is the env's frame bit for bit)."""
+    out = {}
+    for key, value in batch.items():
+        frame = value[:, -1]
+        out[key] = np.clip(np.rint(frame * 255.0), 0, 255).astype(np.uint8) if key == "image" else frame
+    return out
+
+
 class FrameStack:
     """The last `n` observations per key, stacked on a new leading axis; reset repeats the first."""
 
