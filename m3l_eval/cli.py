@@ -352,6 +352,19 @@ def _check_out(path, kind: str = "report", flag: str = "--out"):
         raise UsageError(str(err)) from None
 
 
+def _policy_options(args):
+    """--trust-pickle, --method and --seed: how every policy of the command is loaded and labelled."""
+    import re
+
+    from m3l_eval.evaluate.loading import PolicyOptions
+
+    if args.method is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", args.method):
+        raise UsageError(f"--method must be a name of letters, digits and . _ + - (e.g. sb3-ppo), got {args.method!r}")
+    if args.training_seed is not None and not 0 <= args.training_seed < MAX_TRAIN_SEED:
+        raise UsageError(f"--seed (the training seed) must lie in [0, 2**32), got {args.training_seed}")
+    return PolicyOptions(trust_pickle=args.trust_pickle, method=args.method, training_seed=args.training_seed)
+
+
 @_stop_on_sigterm
 def _cmd_sweep(args) -> int:
     import shlex
@@ -362,6 +375,8 @@ def _cmd_sweep(args) -> int:
     from m3l_eval.envs import UnknownTaskError
     from m3l_eval.evaluate import PolicyLoadError, ProtocolError, execute_sweep, expand_policy_args, plan_sweep
     from m3l_eval.evaluate.executors import ExecutorError, make_executor
+    from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
+    from m3l_eval.evaluate.policies import PolicyRunError
     from m3l_eval.report import format_success_table, success_table
     from m3l_eval.store import ResultsStore, StoreError
 
@@ -379,10 +394,14 @@ def _cmd_sweep(args) -> int:
         if args.episodes is not None:
             protocol = protocol.with_episodes(args.episodes)
         refs = expand_policy_args(args.policy)
+        options = _policy_options(args)
         store = ResultsStore(args.store)
         plan = plan_sweep(protocol, refs, store, task=args.task, deterministic=not args.stochastic,
-                          batch_size=args.batch_size)
+                          batch_size=args.batch_size, options=options,
+                          allow_provenance_change=args.allow_provenance_change)
         executor = make_executor(args.backend, args.workers, args.address)
+    except ProvenanceMismatchError as err:
+        raise UsageError(f"{err}, or pass --allow-provenance-change to mix them on purpose") from None
     except (ProtocolError, PolicyLoadError, StoreError, ExecutorError, UnknownTaskError) as err:
         raise UsageError(str(err)) from None
     todo = plan.total_episodes - plan.skipped_episodes
@@ -393,6 +412,8 @@ def _cmd_sweep(args) -> int:
             execute_sweep(plan, store, executor, progress=bar, command=shlex.join(["m3l-eval", *sys.argv[1:]]))
     except ProtocolError as err:  # the store changed under the plan (another sweep wrote the protocol)
         raise UsageError(str(err)) from None
+    except PolicyRunError as err:  # a user's policy failed; the chunks finished before it are stored
+        raise UsageError(f"{err}; the episodes finished before it are stored in {args.store}") from None
     finally:
         executor.close()
     episodes = store.episodes(protocol.name)
@@ -608,16 +629,9 @@ def _resolve_protocol_path(value: str):
 @_stop_on_sigterm
 def _cmd_regress(args) -> int:
     import shlex
-    import tempfile
-    from pathlib import Path
 
-    from m3l_eval.evaluate import PolicyLoadError, ProtocolError, execute_sweep, expand_policy_args, plan_sweep
-    from m3l_eval.evaluate.executors import ExecutorError, make_executor
-    from m3l_eval.envs import UnknownTaskError
-    from m3l_eval.report.gate import (DEFAULT_ALPHA, DEFAULT_MARGIN, GateInputError, check_margin_alpha, counts_by_cell,
-                                      format_gate_table, gate_table, load_baseline, make_baseline, power_lines,
-                                      write_baseline)
-    from m3l_eval.store import ResultsStore, StoreError
+    from m3l_eval.evaluate import PolicyLoadError, ProtocolError, expand_policy_args
+    from m3l_eval.report import gate
 
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
@@ -625,8 +639,8 @@ def _cmd_regress(args) -> int:
         raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
     baseline = None
     try:
-        baseline = load_baseline(args.baseline)
-    except GateInputError as err:
+        baseline = gate.load_baseline(args.baseline)
+    except gate.GateInputError as err:
         if not args.update:
             raise UsageError(str(err)) from None
     if not args.update:
@@ -646,72 +660,61 @@ def _cmd_regress(args) -> int:
     refs_arg = args.policy or [p["ref"] for p in (baseline or {}).get("policies", [])]
     if not refs_arg:
         raise UsageError("no policies: pass --policy REF with --update (e.g. --policy expert)")
-    margin = args.margin if args.margin is not None else (baseline or {}).get("margin", DEFAULT_MARGIN)
-    alpha = args.alpha if args.alpha is not None else (baseline or {}).get("alpha", DEFAULT_ALPHA)
+    margin = args.margin if args.margin is not None else (baseline or {}).get("margin", gate.DEFAULT_MARGIN)
+    alpha = args.alpha if args.alpha is not None else (baseline or {}).get("alpha", gate.DEFAULT_ALPHA)
     try:
-        check_margin_alpha(margin, alpha)
+        gate.check_margin_alpha(margin, alpha)
         protocol = _read_protocol(_resolve_protocol_path(protocol_arg))
         refs = expand_policy_args(refs_arg)
-    except (GateInputError, ProtocolError, PolicyLoadError) as err:
+    except (gate.GateInputError, ProtocolError, PolicyLoadError) as err:
         raise UsageError(str(err)) from None
     if baseline is not None and not args.update and protocol.digest != baseline["protocol_digest"]:
         raise UsageError(f"protocol {protocol_arg} changed since the baseline was written (digest "
                          f"{protocol.digest[:12]} vs {baseline['protocol_digest'][:12]}); rerun with --update to accept")
-    with tempfile.TemporaryDirectory(prefix="m3l-gate-") as tmp:
-        store_path = Path(args.store) if args.store else Path(tmp) / "gate.sqlite"
-        try:
-            store = ResultsStore(store_path)
-            plan = plan_sweep(protocol, refs, store, deterministic=True, batch_size=args.batch_size)
-            executor = make_executor("local", args.workers)
-        except (ProtocolError, PolicyLoadError, StoreError, ExecutorError, UnknownTaskError) as err:
-            raise UsageError(str(err)) from None
-        command = shlex.join(["m3l-eval", "regress", "--baseline", str(args.baseline), "--protocol", str(protocol_arg),
-                              *(["--update"] if args.update else []),
-                              *[x for ref in refs_arg for x in ("--policy", ref)]])
-        try:
-            execute_sweep(plan, store, executor, command=command)
-        except ProtocolError as err:
-            raise UsageError(str(err)) from None
-        finally:
-            executor.close()
-        episodes = store.episodes(protocol.name)
-        store.close()
-    digests = {p.digest for p in plan.policies}
-    episodes = episodes[episodes["policy_digest"].isin(digests) & episodes["episode_seed"].isin(protocol.seeds)
-                        & episodes["deterministic"]]
-    digest_of_ref = {ref: p.digest for ref, p in zip(refs, plan.policies)}
-    counts = counts_by_cell(episodes, digest_of_ref)
+    command = shlex.join(["m3l-eval", "regress", "--baseline", str(args.baseline), "--protocol", str(protocol_arg),
+                          *(["--update"] if args.update else []),
+                          *[x for ref in refs_arg for x in ("--policy", ref)]])
+    try:
+        run = gate.run_gate(protocol, refs, protocol_arg=str(protocol_arg), store_path=args.store,
+                            workers=args.workers, batch_size=args.batch_size, command=command,
+                            refuse_inapplicable=args.update, allow_provenance_change=args.allow_provenance_change)
+    except gate.GateInputError as err:
+        raise UsageError(str(err)) from None
     if args.update:
-        policies = [{"ref": ref, "task": p.task, "method": p.method, "training_seed": p.training_seed,
-                     "digest": p.digest} for ref, p in zip(refs, plan.policies)]
-        new = make_baseline(counts, policies, protocol_path=str(protocol_arg), protocol_name=protocol.name,
-                            protocol_digest=protocol.digest, margin=float(margin), alpha=float(alpha), command=command)
         try:
-            write_baseline(args.baseline, new)
+            new = gate.make_baseline(run.outcomes, run.policies, protocol_path=str(protocol_arg),
+                                     protocol_name=protocol.name, protocol_digest=protocol.digest, margin=float(margin),
+                                     alpha=float(alpha), command=command, environment=gate.environment())
+            gate.write_baseline(args.baseline, new)
         except OSError as err:
             raise UsageError(f"cannot write the baseline {args.baseline} ({err.strerror or err}); give a --baseline "
                              f"you can write") from None
         for cell in new["cells"]:
             print(f"{cell['policy']}  {cell['task']}  {cell['condition']}: {cell['successes']}/{cell['trials']} "
                   f"({cell['rate']:.0%})")
-        print("\n".join(power_lines(new)))
-        print(f"wrote baseline {args.baseline} ({len(new['cells'])} cells, margin {margin:g}, alpha {alpha:g})")
+        print("\n".join(gate.power_lines(new)))
+        print(f"wrote baseline {args.baseline} ({len(new['cells'])} cells, {sum(c['trials'] for c in new['cells'])} "
+              f"episodes, margin {margin:g}, alpha {alpha:g}; the run took {run.seconds:.0f} s)")
         return 0
     for entry in baseline["policies"]:
-        now = digest_of_ref.get(entry["ref"])
+        now = run.digest_of_ref.get(entry["ref"])
         if now is not None and entry.get("digest") not in (None, now):
             print(f"note: {entry['ref']} changed since the baseline (digest {str(entry['digest'])[:12]} -> {now[:12]})")
+    for line in gate.environment_notes(baseline):
+        print(line)
     try:
-        table = gate_table(baseline, counts)
-    except GateInputError as err:
+        table = gate.gate_table(baseline, run.outcomes)
+    except gate.GateInputError as err:
         raise UsageError(str(err)) from None
-    print(f"gate: protocol {protocol.name} ({protocol_arg}), baseline {args.baseline}: one-sided exact binomial test per "
-          f"cell against baseline rate - {baseline['margin']:g}, Holm over {len(table)} cells, alpha {baseline['alpha']:g}")
-    print(format_gate_table(table))
-    print("\n".join(power_lines(baseline)))
+    print(gate.gate_header(baseline, protocol.name, str(protocol_arg), str(args.baseline), len(table)))
+    print(gate.format_gate_table(table))
+    if gate.is_paired(baseline):
+        print(gate.identical_line(table))
+    print("\n".join(gate.power_lines(baseline)))
     failed = table[table["verdict"] == "fail"]
     tally = table["verdict"].value_counts()
     summary = ", ".join(f"{tally.get(v, 0)} {v}" for v in ("pass", "inconclusive", "fail"))
+    print(f"ran {int(table['trials'].sum())} episodes in {run.seconds:.0f} s")
     if len(failed):
         print(f"result: FAIL ({summary}): regressed: " + "; ".join(f"{r.policy} {r.condition}" for r in failed.itertuples()))
         return 1
@@ -775,10 +778,15 @@ def _add_report_commands(sub) -> None:
                                                        "one; a store already holding them is not re-run)")
     regress.add_argument("--update", action="store_true", help="write a new baseline from this run instead of testing")
     regress.add_argument("--policy", action="append", default=None, help="with --update: policies (default: the baseline's)")
-    regress.add_argument("--margin", type=float, default=None, help="with --update: tolerated drop (default: 0.10)")
+    regress.add_argument("--margin", type=float, default=None,
+                         help="with --update: the drop a cell's pass must rule out (unpaired baselines: the "
+                              "tolerated drop; default: 0.10)")
     regress.add_argument("--alpha", type=float, default=None, help="with --update: family-wise alpha (default: 0.05)")
     regress.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     regress.add_argument("--batch-size", type=int, default=8, help="episodes per policy call batch (default: 8)")
+    regress.add_argument("--allow-provenance-change", action="store_true",
+                         help="with --store: resume onto its episodes even if they were made with another MuJoCo, "
+                              "task code or built-in policy version (refused by default)")
     regress.set_defaults(func=_cmd_regress)
 
     plan = sub.add_parser("plan", help="episodes (and seeds x episodes) needed to detect a drop in success rate")
@@ -795,9 +803,23 @@ def _add_report_commands(sub) -> None:
 
 
 def _add_sweep_options(parser, needs_policy: bool = True) -> None:
-    parser.add_argument("--policy", action="append", required=needs_policy, metavar="PATH",
-                        help="checkpoint path or glob (repeatable); or a built-in: expert, random")
-    parser.add_argument("--task", default=None, help="task for built-in policies when the protocol names none")
+    parser.add_argument("--policy", action="append", required=needs_policy, metavar="REF",
+                        help="repeatable: a checkpoint path or glob (.safetensors; a stable-baselines3 .zip); a "
+                             "built-in: expert, random; or package.module:factory[:NAME=VALUE,...] or a name "
+                             "installed in the m3l_eval.policies entry-point group, which IMPORTS AND RUNS that "
+                             "Python code (yours, by your choice; see the README, 'Evaluate your own policy')")
+    parser.add_argument("--trust-pickle", action="store_true",
+                        help="load stable-baselines3 zips with SB3's own loader, which unpickles the file and so "
+                             "RUNS CODE FROM IT: only for files you trust (default: rebuilt from plain fields, "
+                             "nothing unpickled)")
+    parser.add_argument("--method", default=None,
+                        help="method label for policies whose files record none (default: sb3-ALGO for SB3 zips, "
+                             "the reference for Python policies)")
+    parser.add_argument("--seed", "--training-seed", dest="training_seed", type=int, default=None, metavar="N",
+                        help="training seed for policies whose files record none (default 0; not the episode "
+                             "seeds, which the protocol fixes)")
+    parser.add_argument("--task", default=None, help="task for policies that name none (built-ins, stable-baselines3 "
+                                                     "zips) when the protocol names none")
     parser.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the protocol's)")
     parser.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     parser.add_argument("--backend", choices=["local", "ray"], default="local", help="executor (default: local)")
@@ -808,6 +830,9 @@ def _add_sweep_options(parser, needs_policy: bool = True) -> None:
     parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     parser.add_argument("--batch-size", type=int, default=8, help="episodes per policy call batch (default: 8)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--allow-provenance-change", action="store_true",
+                        help="resume onto stored episodes even if they were made with another MuJoCo, task code or "
+                             "built-in policy version (refused by default: the store would mix two simulations)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,8 +22,9 @@ from typing import Callable
 from m3l_eval.envs import get_task
 from m3l_eval.evaluate.definitions import OBSERVATION_ORDER, definition_conflict
 from m3l_eval.evaluate.episodes import Chunk
-from m3l_eval.evaluate.loading import load_policy
+from m3l_eval.evaluate.loading import PolicyLoadError, PolicyOptions, is_builtin, load_policy
 from m3l_eval.evaluate.protocol import Cell, Protocol, ProtocolError
+from m3l_eval.evaluate.resume_checks import builtin_policy_version, check_resume_provenance, note_checkpoint_versions
 from m3l_eval.perturb import cell_applies
 from m3l_eval.store import ResultsStore, provenance
 
@@ -55,14 +56,21 @@ def _stderr(line: str) -> None:
 
 def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, *, task: str | None = None,
                deterministic: bool = True, batch_size: int = DEFAULT_BATCH,
-               log: Callable[[str], None] = _stderr) -> SweepPlan:
-    """Resolve each policy's task, check it against the protocol, and list the chunks still to run."""
+               log: Callable[[str], None] = _stderr, options: PolicyOptions | None = None,
+               allow_provenance_change: bool = False) -> SweepPlan:
+    """Resolve each policy's task, check it against the protocol, and list the chunks still to run.
+    `options` (trust, labels) load every policy, here and in the workers alike. Resuming onto episodes
+    made with another MuJoCo, task-asset digest or built-in policy version is refused unless
+    `allow_provenance_change` (`m3l_eval.evaluate.resume_checks`)."""
+    options = options or PolicyOptions()
     if batch_size < 1:
         raise ProtocolError(f"batch size must be at least 1, got {batch_size}")
     check_stored_definition(protocol, store)
     planned, chunks, total, skipped, cells_of = [], [], 0, 0, {}
     for ref in policy_refs:
-        policy = load_policy(ref)
+        # A format that records no task (an SB3 zip) is rebuilt for the protocol's or --task's.
+        policy = load_policy(ref, task=protocol.task or task, options=options)
+        note_checkpoint_versions(ref, log)
         info = policy.info
         names = [n for n in (protocol.task, task, info.task) if n is not None]
         if not names:
@@ -78,15 +86,20 @@ def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, 
             if chosen not in EXPERTS:
                 raise ProtocolError(f"task {chosen!r} has no scripted expert (experts: {', '.join(sorted(EXPERTS))}); "
                                     f"use a trained policy or 'random'")
-        # A built-in policy runs on the task it is given: make that part of its name and digest.
-        run_ref = ref if info.task else f"{ref.partition(':')[0]}:{chosen}"
+        # A policy that names no task runs on the one it is given: make that part of its digest (and of a
+        # built-in's name, which is how a worker learns it; other references get it from their chunk).
+        run_ref = f"{ref.partition(':')[0]}:{chosen}" if not info.task and is_builtin(ref) else ref
         digest = info.digest if info.task else f"{info.digest}:{chosen}"
+        _check_stored_labels(store, digest, info, ref)
         store.add_policy(digest, info.source or ref, chosen, info.method, info.training_seed, info.env_steps,
                          {"obs_keys": list(info.obs_keys), "frame_stack": info.frame_stack, **info.extra})
         planned.append(PlannedPolicy(run_ref, chosen, info.method, info.training_seed, digest))
         cells = _applicable_cells(protocol, info.obs_keys, ref, log)
         cells_of[digest] = tuple(cell.key for cell in cells)
         done = store.done_keys(digest, chosen, protocol.name, deterministic)
+        if done:
+            check_resume_provenance(store, protocol.name, digest, chosen, deterministic, ref, builtin=is_builtin(ref),
+                                    allow=allow_provenance_change)
         for cell in cells:
             # Fixed chunk boundaries over the protocol's seeds: the batch an episode runs in never
             # depends on workers or on what a previous run finished. Chunks are stored whole.
@@ -96,8 +109,19 @@ def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, 
                 if all((cell.key, s) in done for s in seeds):
                     skipped += len(seeds)
                     continue
-                chunks.append(Chunk(run_ref, chosen, protocol, cell, tuple(seeds), deterministic))
+                chunks.append(Chunk(run_ref, chosen, protocol, cell, tuple(seeds), deterministic, options))
     return SweepPlan(protocol, planned, chunks, total, skipped, cells_of)
+
+
+def _check_stored_labels(store: ResultsStore, digest: str, info, ref: str) -> None:
+    """Refuse to store a policy under other labels than the store holds it by: its episodes already
+    stored would keep the old method and seed, and the resumed ones take the new (labels given by
+    --method/--seed, or by a Python policy whose code changed, can differ between runs)."""
+    row = store.db.execute("SELECT method, training_seed FROM policies WHERE policy_digest = ?", (digest,)).fetchone()
+    if row is not None and (row[0], int(row[1])) != (info.method, int(info.training_seed)):
+        raise PolicyLoadError(f"{ref}: {store.path} holds this policy as method {row[0]!r} training seed {row[1]}, "
+                              f"not {info.method!r} seed {info.training_seed}; pass --method {row[0]} --seed {row[1]} "
+                              f"to add to it, or use another --store")
 
 
 def check_stored_definition(protocol: Protocol, store: ResultsStore) -> None:
@@ -135,6 +159,7 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
                              provenance(command=command, executor=executor.describe(),
                                         batch_size=max((len(c.seeds) for c in plan.chunks), default=0),
                                         observation_order=OBSERVATION_ORDER,
+                                        builtin_policy_version=builtin_policy_version(),
                                         started=time.strftime("%Y-%m-%dT%H:%M:%S")))
     written = 0
     # closing(): when storing a chunk fails or is interrupted, the executor hears of it at once (a

@@ -11,7 +11,8 @@ m3l_eval is imported here). One concern per module:
 * :mod:`.multiplicity` - Holm and Benjamini-Hochberg adjusted p-values.
 * :mod:`.curves` - robustness-curve summaries over severity levels.
 * :mod:`.planning` - sample sizes and simulated power.
-* :mod:`.gate` - the CI regression gate.
+* :mod:`.gate` - the CI regression gate, unpaired (counts against a baseline rate).
+* :mod:`.paired_gate` - the CI regression gate, paired per episode seed (McNemar, Tango, power).
 """
 
 from ._common import Interval, TestResult
@@ -50,6 +51,16 @@ from .paired import (
     newcombe_paired_difference_interval,
     paired_counts,
 )
+from .paired_gate import (
+    PairedCellVerdict,
+    mcnemar_drop_pvalue,
+    paired_discordance,
+    paired_drop_for_power,
+    paired_drop_upper_bound,
+    paired_gate_cells,
+    paired_gate_power,
+    paired_trials_for_power,
+)
 from .planning import (
     SeedEpisodePlan,
     episodes_per_condition_independent,
@@ -65,6 +76,7 @@ from .seeds import SeedSummary, per_seed_success_rate, seed_mean_interval, seed_
 __all__ = [
     "CellVerdict",
     "Interval",
+    "PairedCellVerdict",
     "PairedCounts",
     "SeedEpisodePlan",
     "SeedSummary",
@@ -87,12 +99,19 @@ __all__ = [
     "iqm_interval",
     "jeffreys_interval",
     "mann_whitney_u_test",
+    "mcnemar_drop_pvalue",
     "mcnemar_exact_test",
     "newcombe_difference_interval",
     "newcombe_paired_difference_interval",
     "normalized_auc",
     "normalized_auc_relative_to_clean",
     "paired_counts",
+    "paired_discordance",
+    "paired_drop_for_power",
+    "paired_drop_upper_bound",
+    "paired_gate_cells",
+    "paired_gate_power",
+    "paired_trials_for_power",
     "per_seed_success_rate",
     "probability_of_improvement",
     "probability_of_improvement_interval",

@@ -288,6 +288,27 @@ class ResultsStore:
             "(SELECT DISTINCT run_id FROM episodes WHERE protocol = ?) ORDER BY run_id", (protocol,))
         return [(int(run_id), text, prov) for run_id, text, prov in rows]
 
+    def episode_runs(self, protocol: str, policy_digest: str, task: str, deterministic: bool
+                     ) -> list[tuple[int, str, int]]:
+        """(run_id, provenance, episodes) of the runs that stored this policy's episodes of `protocol`
+        on `task`, oldest first: what a resume compares its simulator and task assets against."""
+        rows = self.db.execute(
+            "SELECT r.run_id, r.provenance, COUNT(*) FROM episodes e JOIN runs r ON r.run_id = e.run_id "
+            "WHERE e.protocol = ? AND e.policy_digest = ? AND e.task = ? AND e.deterministic = ? "
+            "GROUP BY r.run_id ORDER BY r.run_id", (protocol, policy_digest, task, int(deterministic)))
+        return [(int(run_id), prov, int(count)) for run_id, prov, count in rows]
+
+    def policy_metadata(self, policy_digest: str) -> dict:
+        """The metadata a sweep stored with a policy (obs_keys, frame_stack, ...); {} if none."""
+        row = self.db.execute("SELECT metadata FROM policies WHERE policy_digest = ?", (policy_digest,)).fetchone()
+        if row is None:
+            return {}
+        try:
+            value = json.loads(row[0])
+        except ValueError:
+            return {}
+        return value if isinstance(value, dict) else {}
+
     def count(self) -> int:
         return int(self.db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
 

@@ -73,9 +73,12 @@ def test_the_committed_paper_store_resumes_its_unchanged_protocols(tmp_path):
     policy = str(ROOT / "policies/door-touch-mae-s0.safetensors")
     lines = []
     with ResultsStore(store_path) as store:
-        plan = plan_sweep(protocol, [policy], store, log=lines.append)
+        # Its episodes were made with the MuJoCo and task code of their day: resuming onto them must be
+        # asked for (tests/evaluate/test_resume_provenance.py); the definitions still match.
+        plan = plan_sweep(protocol, [policy], store, log=lines.append, allow_provenance_change=True)
     # Everything it stored applies (clean, tactile, both) and is reused; the vision cells are left out.
     assert plan.chunks == [] and plan.total_episodes == plan.skipped_episodes == 30 * 11
+    lines = [line for line in lines if "trained with MuJoCo" not in line]
     assert len(lines) == 1 and "skipping 5 of 16 cells" in lines[0]
 
 

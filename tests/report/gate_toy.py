@@ -2,7 +2,9 @@
 
 `GateToy`: a point starts in [-1, 1]^2 and must end within 0.1 of the origin in 30 steps. A
 `.gatepolicy` file holds one word: `good` steers to the origin (always succeeds), `bad` stands
-still (almost never succeeds), `half` steers only on even episode seeds.
+still (almost never succeeds), `half` steers only on even episode seeds. The toy policy reads the
+state only, so its protocol varies a scene factor on the physics (`toy_offset`: the start moves
+by the level in x), which a gate cell may guard; vision noise could not act on it.
 """
 
 from pathlib import Path
@@ -14,6 +16,7 @@ from gymnasium import spaces
 from m3l_eval.envs import TASKS, TaskSpec, register_task
 from m3l_eval.evaluate.loading import POLICY_LOADERS
 from m3l_eval.evaluate.policies import Policy, PolicyInfo
+from m3l_eval.perturb.base import FACTORS, Factor, as_number, register_factor
 
 
 class GateToyEnv(gym.Env):
@@ -28,8 +31,10 @@ class GateToyEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self.pos = self.np_random.uniform(-1, 1, 2)
+        offset = float((options or {}).get("offset", 0.0))
+        self.pos[0] += offset
         self.seed_parity = float((seed or 0) % 2)
-        return self._obs(), {"is_success": False, "factors": {}}
+        return self._obs(), {"is_success": False, "factors": {"offset": offset}}
 
     def step(self, action):
         self.pos = np.clip(self.pos + 0.1 * np.clip(action, -1, 1), -2, 2)
@@ -40,6 +45,25 @@ class GateToyEnv(gym.Env):
 if "gate_toy" not in TASKS:
     register_task(TaskSpec(name="gate_toy", env_id="m3l_eval_tests/GateToy-v0", entry_point=f"{__name__}:GateToyEnv",
                            max_episode_steps=30, description="test-only: reach the origin", camera_option=None))
+
+
+if "toy_offset" not in FACTORS:
+    @register_factor("toy_offset")
+    class ToyOffset(Factor):
+        """Test-only scene factor: moves the toy's start by the level in x (physics, not rendering)."""
+
+        kind = "scene"
+        tasks = ("gate_toy",)
+        default_level = 0.0
+
+        def check_level(self, level):
+            return as_number(level, "toy_offset")
+
+        def option_targets(self, level):
+            return frozenset({"toy offset"})
+
+        def reset_options(self, level, task):
+            return {} if self.is_default(level) else {"offset": self.check_level(level)}
 
 
 class ToyPolicy(Policy):
@@ -61,6 +85,16 @@ class ToyPolicy(Policy):
 POLICY_LOADERS[".gatepolicy"] = ToyPolicy
 
 TOY_PROTOCOL = """name = "toygate"
+task = "gate_toy"
+episodes = {episodes}
+first_seed = 0
+
+[axes.offset]
+factor = "toy_offset"
+levels = [0.1]
+"""
+
+TOY_VISION_PROTOCOL = """name = "toyvision"
 task = "gate_toy"
 episodes = {episodes}
 first_seed = 0

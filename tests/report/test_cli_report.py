@@ -128,16 +128,18 @@ def _regress(toy, *extra):
 def test_update_round_trips_and_an_unchanged_policy_passes(toy, capsys):
     assert _regress(toy, "--update", "--protocol", toy["protocol"], "--policy", toy["policy"], "--margin", "0.25") == 0
     printed = capsys.readouterr().out
-    assert "wrote baseline" in printed and "power (exact binomial" in printed
+    assert "wrote baseline" in printed and "power (paired exact McNemar" in printed
     baseline = json.loads(open(toy["baseline"]).read())
-    assert baseline["format"] == "m3l-eval-gate-baseline" and baseline["margin"] == 0.25 and baseline["alpha"] == 0.05
+    assert baseline["format"] == "m3l-eval-gate-baseline" and baseline["version"] == 2
+    assert baseline["margin"] == 0.25 and baseline["alpha"] == 0.05
     assert [p["ref"] for p in baseline["policies"]] == [toy["policy"]]
     assert {c["condition"]: (c["successes"], c["trials"]) for c in baseline["cells"]} == {"clean": (12, 12),
-                                                                                          "noise=0.1": (12, 12)}
+                                                                                          "offset=0.1": (12, 12)}
     assert len(baseline["protocol_digest"]) == 64 and baseline["power"]["n_cells"] == 2
     assert _regress(toy) == 0
     out = capsys.readouterr().out
     assert "result: ok (2 pass, 0 inconclusive, 0 fail)" in out and "Holm over 2 cells" in out
+    assert "replayed identically (same success, steps and return to the last bit): 24 of 24 episodes" in out
     # --update again rewrites the file from the same run: identical cells.
     assert _regress(toy, "--update") == 0
     assert json.loads(open(toy["baseline"]).read())["cells"] == baseline["cells"]
@@ -181,13 +183,28 @@ def test_regress_bad_input_is_one_line_and_exit_2(toy, tmp_path, capsys):
 
 def test_regress_on_the_real_insertion_expert(tmp_path, capsys):
     protocol = tmp_path / "mini.toml"
-    protocol.write_text('name = "mini"\ntask = "insertion"\nepisodes = 3\nfirst_seed = 90000\n\n'
-                        '[axes.vision_noise]\nfactor = "gaussian_noise"\nmodality = "vision"\nlevels = [0.2]\n')
+    protocol.write_text('name = "mini"\ntask = "insertion_v1"\nepisodes = 3\nfirst_seed = 90000\n\n'
+                        '[axes.pegs]\nfactor = "object_set"\nlevels = ["heldout"]\n')
     baseline = tmp_path / "ci.json"
     common = ["regress", "--baseline", str(baseline), "--workers", "1"]
     assert main([*common, "--update", "--protocol", str(protocol), "--policy", "expert"]) == 0
     assert main(common) == 0
-    assert "result: ok" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "result: ok" in out and "6 of 6 episodes" in out  # the scripted expert replays bit for bit
+
+
+def test_update_refuses_a_cell_whose_factor_cannot_act_on_its_policy(tmp_path, capsys):
+    """Vision noise on the scripted expert (which reads the simulator, no image) could never fail."""
+    protocol = tmp_path / "mini.toml"
+    protocol.write_text('name = "mini"\ntask = "insertion_v1"\nepisodes = 2\nfirst_seed = 90000\n\n'
+                        '[axes.vision_noise]\nfactor = "gaussian_noise"\nmodality = "vision"\nlevels = [0.2]\n'
+                        '[axes.pegs]\nfactor = "object_set"\nlevels = ["heldout"]\n')
+    baseline = tmp_path / "ci.json"
+    assert main(["regress", "--baseline", str(baseline), "--workers", "1", "--update", "--protocol", str(protocol),
+                 "--policy", "expert"]) == 2
+    _one_line_error(capsys, "expert reads no image and no touch (only the simulator state), so vision_noise=0.2 "
+                            "cannot act on it")
+    assert not baseline.exists()
 
 
 def test_sweep_with_out_writes_the_report(tmp_path, capsys):
