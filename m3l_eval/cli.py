@@ -21,6 +21,20 @@ class UsageError(Exception):
     """Bad input from the user: reported as one line, exit status 2."""
 
 
+MAX_ERROR_CHARS = 1000  # an error line quoting a 2 MB name from a file is cut to this
+
+
+def one_line(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """An error message as one safe terminal line: control characters (newlines, escape sequences, a
+    screen clear from a protocol or checkpoint) shown escaped, and a huge quoted name cut in the middle,
+    keeping the start (what is wrong) and the end (how to mend it)."""
+    text = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+    if len(text) > limit:
+        cut = len(text) - limit
+        text = f"{text[: limit * 2 // 3]}...[{cut} characters cut]...{text[-(limit // 3):]}"
+    return text
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line instead of argparse's usage block
         raise UsageError(f"{message} (see '{self.prog} --help')")
@@ -61,8 +75,7 @@ def _cmd_expert(args) -> int:
         raise UsageError(str(err)) from None
     if spec.name not in EXPERTS:
         raise UsageError(f"task {spec.name!r} has no scripted expert; use one of {sorted(EXPERTS)}")
-    if args.episodes < 1:
-        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    _check_episodes_arg(args.episodes)
     if not 0 <= args.seed <= MAX_SEED + 1 - args.episodes:
         raise UsageError(f"--seed must lie in [0, 2**63 - episodes] (episode seeds are non-negative and fit the "
                          f"store's integers), got {args.seed}")
@@ -247,8 +260,7 @@ def _cmd_card(args) -> int:
     from m3l_eval.train.checkpoint import CheckpointError
     from m3l_eval.train.model_card import update_policy_index, write_model_card
 
-    if args.episodes < 1:
-        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    _check_episodes_arg(args.episodes)
     for path in args.policy:
         try:
             card = write_model_card(path, episodes=args.episodes)
@@ -316,6 +328,27 @@ def protocols_dir():
     return shipped if shipped.is_dir() else Path.cwd() / "protocols"
 
 
+def _check_episodes_arg(episodes: int) -> None:
+    """--episodes, bounded before anything is allocated for it (10**12 is one line, not a MemoryError)."""
+    from m3l_eval.evaluate.protocol import MAX_EPISODES
+
+    if episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {episodes}")
+    if episodes > MAX_EPISODES:
+        raise UsageError(f"--episodes must be at most {MAX_EPISODES:,} (episodes per cell m3l-eval plans and "
+                         f"stores), got {episodes}; split a larger study over several runs")
+
+
+def _check_workers_arg(workers, backend: str) -> None:
+    """--workers, checked before the store or any worker is touched."""
+    from m3l_eval.evaluate.executors import ExecutorError, check_workers
+
+    try:
+        check_workers(workers, backend)
+    except ExecutorError as err:
+        raise UsageError(str(err)) from None
+
+
 def _stop_on_sigterm(command):
     """SIGTERM (`kill PID`) stops the command as Ctrl-C does: its `finally` clauses stop the worker
     processes and it prints the one "interrupted" line, instead of dying with its workers orphaned."""
@@ -374,6 +407,7 @@ def _cmd_sweep(args) -> int:
 
     from m3l_eval.envs import UnknownTaskError
     from m3l_eval.evaluate import PolicyLoadError, ProtocolError, execute_sweep, expand_policy_args, plan_sweep
+    from m3l_eval.evaluate.sweep import resolve_policies
     from m3l_eval.evaluate.executors import ExecutorError, make_executor
     from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
     from m3l_eval.evaluate.policies import PolicyRunError
@@ -381,10 +415,9 @@ def _cmd_sweep(args) -> int:
     from m3l_eval.store import ResultsStore, StoreError
 
     path = args.protocol if args.command == "run" else str(protocols_dir() / SWEEPS[args.sweep])
-    if args.episodes is not None and args.episodes < 1:
-        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.episodes is not None:
+        _check_episodes_arg(args.episodes)
+    _check_workers_arg(args.workers, args.backend)
     if args.batch_size < 1:
         raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
     if args.out:
@@ -395,10 +428,12 @@ def _cmd_sweep(args) -> int:
             protocol = protocol.with_episodes(args.episodes)
         refs = expand_policy_args(args.policy)
         options = _policy_options(args)
+        # The policies first: a sweep refused for one of them creates no store and writes nothing.
+        resolved = resolve_policies(protocol, refs, task=args.task, options=options)
         store = ResultsStore(args.store)
         plan = plan_sweep(protocol, refs, store, task=args.task, deterministic=not args.stochastic,
                           batch_size=args.batch_size, options=options,
-                          allow_provenance_change=args.allow_provenance_change)
+                          allow_provenance_change=args.allow_provenance_change, resolved=resolved)
         executor = make_executor(args.backend, args.workers, args.address)
     except ProvenanceMismatchError as err:
         raise UsageError(f"{err}, or pass --allow-provenance-change to mix them on purpose") from None
@@ -414,6 +449,8 @@ def _cmd_sweep(args) -> int:
         raise UsageError(str(err)) from None
     except PolicyRunError as err:  # a user's policy failed; the chunks finished before it are stored
         raise UsageError(f"{err}; the episodes finished before it are stored in {args.store}") from None
+    except StoreError as err:  # a full disk or a damaged file mid-sweep: the chunks before it are stored
+        raise UsageError(str(err)) from None
     finally:
         executor.close()
     episodes = store.episodes(protocol.name)
@@ -633,8 +670,7 @@ def _cmd_regress(args) -> int:
     from m3l_eval.evaluate import PolicyLoadError, ProtocolError, expand_policy_args
     from m3l_eval.report import gate
 
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    _check_workers_arg(args.workers, "local")
     if args.batch_size < 1:
         raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
     baseline = None
@@ -894,6 +930,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _store_fault_line(err: BaseException) -> str | None:
+    """The one line for a StoreError or an SQLite error no command caught, else None (a real bug)."""
+    from m3l_eval.store.sqlite import StoreError, _sqlite_cause, fault_line
+
+    if isinstance(err, StoreError):
+        return str(err)
+    cause = _sqlite_cause(err)
+    return None if cause is None else fault_line(None, cause, "use")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -903,7 +949,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         return int(args.func(args) or 0)
     except UsageError as err:
-        print(f"m3l-eval: error: {err}", file=sys.stderr)
+        print(f"m3l-eval: error: {one_line(str(err))}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("m3l-eval: interrupted", file=sys.stderr)
@@ -913,6 +959,12 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141
+    except Exception as err:  # a store fault (damaged file, full disk) wherever it surfaces: still one line
+        line = _store_fault_line(err)
+        if line is None:
+            raise
+        print(f"m3l-eval: error: {one_line(line)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -171,7 +171,27 @@ class RayExecutor:
                 yield refs.pop(ref), self.ray.get(ref)
 
 
+WORKERS_PER_CORE = 4  # local workers beyond this only compete for the cores (each holds ~0.45 GB)
+
+
+def max_local_workers() -> int:
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def check_workers(workers: int | None, backend: str = "local") -> None:
+    """Refuse a worker count that cannot help: below 1, or (local) more than 4 per core of this machine."""
+    if workers is None:
+        return
+    if workers < 1:
+        raise ExecutorError(f"--workers must be at least 1, got {workers}")
+    if backend == "local" and workers > max_local_workers():
+        raise ExecutorError(f"--workers {workers} is more than {WORKERS_PER_CORE} per core of this machine "
+                            f"({os.cpu_count() or 1} cores, each worker holds ~0.45 GB); give at most "
+                            f"{max_local_workers()}, or use --backend ray for a cluster")
+
+
 def make_executor(backend: str, workers: int | None = None, address: str | None = None):
+    check_workers(workers, backend)
     if backend == "local":
         return LocalExecutor(workers)
     if backend == "ray":

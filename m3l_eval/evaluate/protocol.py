@@ -30,6 +30,7 @@ against each policy's task when the sweep is planned.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -69,7 +70,7 @@ class Cell:
 
     levels: tuple[tuple[str, object], ...]
 
-    @property
+    @functools.cached_property  # computed once: planning reads it per cell and chunk (fields are frozen)
     def key(self) -> str:
         return json.dumps(dict(self.levels), sort_keys=True, separators=(",", ":"))
 
@@ -105,6 +106,7 @@ class Protocol:
 
     def with_episodes(self, episodes: int) -> "Protocol":
         """The same protocol on `episodes` seeds: the first ones of its seed list, or a longer range."""
+        _check_episode_count(episodes, f"{self.source or self.name}: --episodes")
         if episodes <= len(self.seeds):
             seeds = self.seeds[:episodes]
         else:
@@ -149,6 +151,19 @@ def _err(where: str, message: str) -> ProtocolError:
     return ProtocolError(f"{where}: {message}")
 
 
+MAX_NAME_CHARS = 200  # protocol and axis names: shown in tables, reports and error lines
+
+
+def _check_name(name: str, what: str, where: str) -> None:
+    """A protocol or axis name is printed raw in tables and reports: no control characters (escape
+    sequences, a screen clear, a line break that forges a table row) and not too long to read."""
+    shown = ascii(name[:60]) + ("..." if len(name) > 60 else "")
+    if not name.isprintable():
+        raise _err(where, f"{what} {shown} has control characters (line breaks, escapes); use printable text")
+    if len(name) > MAX_NAME_CHARS:
+        raise _err(where, f"{what} {shown} is {len(name)} characters long; keep it to {MAX_NAME_CHARS}")
+
+
 def load_protocol(path) -> Protocol:
     path = Path(path)
     if not path.is_file():
@@ -169,6 +184,7 @@ def parse_protocol(raw: dict, source: str = "<protocol>", digest_of: bytes | Non
     name = raw.get("name")
     if not isinstance(name, str) or not name.strip():
         raise _err(where, "needs a non-empty `name`")
+    _check_name(name, "`name`", where)
     task = raw.get("task")
     if task is not None:
         try:
@@ -207,6 +223,17 @@ def _check_task(axes: dict[str, Axis], cells, task: str, where: str) -> None:
 
 
 SEED_LIMIT = 2 ** 63  # episode seeds are stored in the store's (signed 64-bit) INTEGER columns
+# Episodes per cell: the plan holds every seed, the store one row per episode. Checked before any
+# list of seeds is built, so 10**12 is one line, not a MemoryError.
+MAX_EPISODES = 1_000_000
+
+
+def _check_episode_count(episodes, what: str) -> None:
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
+        raise ProtocolError(f"{what} must be a positive integer, got {episodes!r}")
+    if episodes > MAX_EPISODES:
+        raise ProtocolError(f"{what} is {episodes}, more than the {MAX_EPISODES:,} episodes per cell m3l-eval plans "
+                            f"and stores; give at most {MAX_EPISODES:,} (split a larger study over protocols)")
 
 
 def _seeds(raw: dict, where: str) -> tuple[int, ...]:
@@ -214,6 +241,9 @@ def _seeds(raw: dict, where: str) -> tuple[int, ...]:
         raise _err(where, "give either `seeds = [...]` or `episodes` (with optional `first_seed`), not both")
     if "seeds" in raw:
         seeds = raw["seeds"]
+        if isinstance(seeds, list) and len(seeds) > MAX_EPISODES:
+            raise _err(where, f"`seeds` lists {len(seeds)} seeds, more than the {MAX_EPISODES:,} episodes per cell "
+                              f"m3l-eval plans and stores; give at most {MAX_EPISODES:,}")
         if not isinstance(seeds, list) or not seeds or not all(
                 isinstance(s, int) and not isinstance(s, bool) and 0 <= s < SEED_LIMIT for s in seeds):
             raise _err(where, "`seeds` must be a non-empty list of integers in [0, 2**63)")
@@ -221,8 +251,7 @@ def _seeds(raw: dict, where: str) -> tuple[int, ...]:
             raise _err(where, "`seeds` has duplicates; each episode seed must appear once")
         return tuple(seeds)
     episodes = raw.get("episodes")
-    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
-        raise _err(where, f"`episodes` must be a positive integer, got {episodes!r}")
+    _check_episode_count(episodes, f"{where}: `episodes`")
     first = raw.get("first_seed", 0)
     if not isinstance(first, int) or isinstance(first, bool) or first < 0:
         raise _err(where, f"`first_seed` must be a non-negative integer, got {first!r}")
@@ -239,6 +268,7 @@ def _axes(raw_axes, where: str) -> dict[str, Axis]:
         raise _err(where, "`axes` must be a table of [axes.NAME] tables")
     axes = {}
     for axis_name, spec in raw_axes.items():
+        _check_name(axis_name, "an axis name", where)
         here = f"{where}: axes.{axis_name}"
         if not isinstance(spec, dict):
             raise ProtocolError(f"{here}: must be a table with `factor` and `levels`")

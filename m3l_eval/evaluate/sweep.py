@@ -54,19 +54,23 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr)
 
 
-def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, *, task: str | None = None,
-               deterministic: bool = True, batch_size: int = DEFAULT_BATCH,
-               log: Callable[[str], None] = _stderr, options: PolicyOptions | None = None,
-               allow_provenance_change: bool = False) -> SweepPlan:
-    """Resolve each policy's task, check it against the protocol, and list the chunks still to run.
-    `options` (trust, labels) load every policy, here and in the workers alike. Resuming onto episodes
-    made with another MuJoCo, task-asset digest or built-in policy version is refused unless
-    `allow_provenance_change` (`m3l_eval.evaluate.resume_checks`)."""
+@dataclass(frozen=True)
+class ResolvedPolicy:
+    """A policy loaded and checked against the protocol, before any store is opened."""
+    ref: str
+    run_ref: str  # the reference workers load (a built-in names the task it runs on)
+    task: str
+    info: object  # the loaded policy's PolicyInfo
+    digest: str
+
+
+def resolve_policies(protocol: Protocol, policy_refs: list[str], *, task: str | None = None,
+                     log: Callable[[str], None] = _stderr, options: PolicyOptions | None = None
+                     ) -> list[ResolvedPolicy]:
+    """Load each policy and check it against the protocol and `task`, touching no store: a sweep refused
+    here (`--policy GOOD --policy BAD`, a policy for another task) has created and written nothing."""
     options = options or PolicyOptions()
-    if batch_size < 1:
-        raise ProtocolError(f"batch size must be at least 1, got {batch_size}")
-    check_stored_definition(protocol, store)
-    planned, chunks, total, skipped, cells_of = [], [], 0, 0, {}
+    resolved = []
     for ref in policy_refs:
         # A format that records no task (an SB3 zip) is rebuilt for the protocol's or --task's.
         policy = load_policy(ref, task=protocol.task or task, options=options)
@@ -90,9 +94,31 @@ def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, 
         # built-in's name, which is how a worker learns it; other references get it from their chunk).
         run_ref = f"{ref.partition(':')[0]}:{chosen}" if not info.task and is_builtin(ref) else ref
         digest = info.digest if info.task else f"{info.digest}:{chosen}"
+        resolved.append(ResolvedPolicy(ref, run_ref, chosen, info, digest))
+    return resolved
+
+
+def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, *, task: str | None = None,
+               deterministic: bool = True, batch_size: int = DEFAULT_BATCH,
+               log: Callable[[str], None] = _stderr, options: PolicyOptions | None = None,
+               allow_provenance_change: bool = False, resolved: list[ResolvedPolicy] | None = None) -> SweepPlan:
+    """Resolve each policy's task, check it against the protocol, and list the chunks still to run.
+    `options` (trust, labels) load every policy, here and in the workers alike. Resuming onto episodes
+    made with another MuJoCo, task-asset digest or built-in policy version is refused unless
+    `allow_provenance_change` (`m3l_eval.evaluate.resume_checks`). `resolved`: what `resolve_policies`
+    returned for `policy_refs` (a caller that checks the policies before opening the store)."""
+    options = options or PolicyOptions()
+    if batch_size < 1:
+        raise ProtocolError(f"batch size must be at least 1, got {batch_size}")
+    check_stored_definition(protocol, store)
+    if resolved is None:
+        resolved = resolve_policies(protocol, policy_refs, task=task, log=log, options=options)
+    planned, chunks, total, skipped, cells_of, rows = [], [], 0, 0, {}, []
+    for policy in resolved:
+        ref, run_ref, chosen, info, digest = policy.ref, policy.run_ref, policy.task, policy.info, policy.digest
         _check_stored_labels(store, digest, info, ref)
-        store.add_policy(digest, info.source or ref, chosen, info.method, info.training_seed, info.env_steps,
-                         {"obs_keys": list(info.obs_keys), "frame_stack": info.frame_stack, **info.extra})
+        rows.append((digest, info.source or ref, chosen, info.method, info.training_seed, info.env_steps,
+                     {"obs_keys": list(info.obs_keys), "frame_stack": info.frame_stack, **info.extra}))
         planned.append(PlannedPolicy(run_ref, chosen, info.method, info.training_seed, digest))
         cells = _applicable_cells(protocol, info.obs_keys, ref, log)
         cells_of[digest] = tuple(cell.key for cell in cells)
@@ -101,15 +127,20 @@ def plan_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, 
             check_resume_provenance(store, protocol.name, digest, chosen, deterministic, ref, builtin=is_builtin(ref),
                                     allow=allow_provenance_change)
         for cell in cells:
+            key = cell.key  # computed once per cell, not once per seed
             # Fixed chunk boundaries over the protocol's seeds: the batch an episode runs in never
             # depends on workers or on what a previous run finished. Chunks are stored whole.
             for start in range(0, len(protocol.seeds), batch_size):
                 seeds = protocol.seeds[start: start + batch_size]
                 total += len(seeds)
-                if all((cell.key, s) in done for s in seeds):
+                if done and all((key, s) in done for s in seeds):
                     skipped += len(seeds)
                     continue
                 chunks.append(Chunk(run_ref, chosen, protocol, cell, tuple(seeds), deterministic, options))
+    # Only once every policy passed its checks: a sweep refused for its second policy stores nothing
+    # of its first (`--policy GOOD --policy BAD` used to leave GOOD's row behind).
+    for row in rows:
+        store.add_policy(*row)
     return SweepPlan(protocol, planned, chunks, total, skipped, cells_of)
 
 
@@ -138,8 +169,10 @@ def _applicable_cells(protocol: Protocol, obs_keys, ref: str, log) -> list[Cell]
     def axes(cell):
         return [(protocol.axes[a].factor.name, protocol.axes[a].factor.params, level) for a, level in cell.levels]
 
-    keep = [cell for cell in protocol.cells if cell_applies(axes(cell), obs_keys)]
-    left_out = [cell for cell in protocol.cells if cell not in keep]
+    # One pass, no list-membership test: planning stays linear in the number of cells.
+    keep, left_out = [], []
+    for cell in protocol.cells:
+        (keep if cell_applies(axes(cell), obs_keys) else left_out).append(cell)
     if left_out:
         names = sorted({a for cell in left_out for a, _ in cell.levels})
         acted = sorted({k for cell in left_out for a, level in cell.levels
@@ -161,6 +194,7 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
                                         observation_order=OBSERVATION_ORDER,
                                         builtin_policy_version=builtin_policy_version(),
                                         started=time.strftime("%Y-%m-%dT%H:%M:%S")))
+    guard = _DefinitionGuard(protocol, store, run_id)
     written = 0
     # closing(): when storing a chunk fails or is interrupted, the executor hears of it at once (a
     # local pool then stops its workers), not only when the generator is collected.
@@ -174,10 +208,37 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
                 "deterministic": chunk.deterministic, "success": r.success, "episode_return": r.episode_return,
                 "length": r.length, "realized": r.realized,
             } for r in results]
-            written += store.add_episodes(rows)
+            written += store.add_episodes(rows, before_write=guard.check)
             if progress is not None:
                 progress.update(len(rows))
     return written
+
+
+class _DefinitionGuard:
+    """Checked in each chunk's write transaction: no other run of this protocol name with another
+    definition has stored episodes. Two sweeps started together (each planned before the other wrote)
+    both pass the check at their start; under the store's write lock, the first to write wins and the
+    other is refused in one line before it stores anything under the name. Runs that agree are
+    compared once; only disagreeing ones (usually none) are looked at again, in case they write later."""
+
+    def __init__(self, protocol: Protocol, store: ResultsStore, run_id: int):
+        self.protocol, self.store, self.run_id = protocol, store, run_id
+        self.last_seen = 0
+        self.rivals: list[int] = []
+
+    def check(self) -> None:
+        name = self.protocol.name
+        for run_id, text, prov in self.store.runs_named(name, after=self.last_seen):
+            self.last_seen = max(self.last_seen, run_id)
+            if run_id != self.run_id and definition_conflict(self.protocol.raw, [(run_id, text, prov)],
+                                                             here="in this protocol"):
+                self.rivals.append(run_id)
+        for run_id in self.rivals:
+            if self.store.run_has_episodes(run_id, name):
+                why = definition_conflict(self.protocol.raw, self.store.runs_named(name, after=run_id - 1)[:1],
+                                          here="in this protocol")
+                raise ProtocolError(f"the protocol {name!r} in this store was defined differently by a sweep "
+                                    f"running beside this one ({why}); rename it or use a new store")
 
 
 def _protocol_text(protocol: Protocol) -> str:

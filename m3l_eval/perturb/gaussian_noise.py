@@ -20,6 +20,9 @@ from m3l_eval.perturb.base import (STAGE_NOISE, Factor, FactorError, Observation
 
 MODALITIES = ("vision", "tactile", "both")
 OBS_KEY = {"vision": "image", "tactile": "tactile"}  # modality -> the observation key it perturbs
+# Far past any useful severity (an image sigma of 10 is already white noise), and small enough that the
+# stored variance (sigma**2) and the float32 noise stay finite: 1e300 would overflow mid-sweep.
+MAX_SIGMA = 1e6
 
 
 @register_factor("gaussian_noise")
@@ -43,9 +46,9 @@ class GaussianNoise(Factor):
             unknown = set(level) - {"vision", "tactile"}
             if unknown:
                 raise FactorError(f"gaussian_noise sigma table takes keys vision and tactile, got {sorted(unknown)}")
-            return {m: as_number(level.get(m, 0.0), f"gaussian_noise sigma ({m})", minimum=0.0)
+            return {m: as_number(level.get(m, 0.0), f"gaussian_noise sigma ({m})", minimum=0.0, maximum=MAX_SIGMA)
                     for m in ("vision", "tactile")}
-        sigma = as_number(level, "gaussian_noise sigma", minimum=0.0)
+        sigma = as_number(level, "gaussian_noise sigma", minimum=0.0, maximum=MAX_SIGMA)
         return {m: (sigma if self.modality in (m, "both") else 0.0) for m in ("vision", "tactile")}
 
     def check_level(self, level):

@@ -33,6 +33,14 @@ def _option_for(task: str, role: str, factor: str) -> str:
     return key
 
 
+def _default_camera(task: str):
+    """The task's default orbit-camera pose (its env module's scene.DEFAULT_CAMERA), or None."""
+    import importlib
+
+    module = importlib.import_module(get_task(task).entry_point.partition(":")[0])
+    return getattr(getattr(module, "scene", None), "DEFAULT_CAMERA", None)
+
+
 @register_factor("camera_pose")
 class CameraPose(Factor):
     kind = "scene"
@@ -78,6 +86,20 @@ class CameraPose(Factor):
 
     def check_task(self, task):
         _option_for(task, "camera", self.name)
+
+    def check_level_for_task(self, level, task):
+        """The offsets applied to the task's default view, checked as its reset would check them (e.g. an
+        elevation offset that takes the camera past the pole), so they fail at load, not mid-sweep."""
+        default = _default_camera(task)
+        if default is None or self.is_default(level):
+            return
+        from m3l_eval.envs.camera import perturbed_pose
+        from m3l_eval.envs.options import OptionError
+
+        try:
+            perturbed_pose(default, self.offsets(level))
+        except OptionError as err:
+            raise FactorError(f"camera_pose level {level!r} on task {get_task(task).name!r}: {err}") from None
 
     def option_targets(self, level):
         return frozenset(f"camera {key}" for key in self.offsets(level))

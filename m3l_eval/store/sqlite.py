@@ -11,6 +11,7 @@ each run keeps (`protocol_runs`, `m3l_eval.evaluate.definitions`) and refuses a 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sqlite3
@@ -80,6 +81,57 @@ TABLE_COLUMNS = {
 }
 
 
+def _no_tables(db: sqlite3.Connection) -> bool:
+    return db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0
+
+
+def _sqlite_cause(err: BaseException) -> sqlite3.DatabaseError | None:
+    """The SQLite error behind `err` (pandas wraps it in its own DatabaseError), or None."""
+    for _ in range(8):  # a short explicit chain (`raise ... from err`), never an unrelated __context__
+        if err is None or isinstance(err, sqlite3.DatabaseError):
+            return err
+        err = err.__cause__
+    return None
+
+
+def fault_line(path, err: sqlite3.DatabaseError, doing: str) -> str:
+    """The one line for an SQLite error after the store was opened: a damaged file, a full disk, a lock."""
+    text, name = str(err), getattr(err, "sqlite_errorname", "")
+    store = f"the results store {path}" if path else "the results store"
+    if name.startswith("SQLITE_FULL") or "disk is full" in text or "No space left" in text:
+        return (f"cannot {doing} {store}: the disk is full; free some space and rerun the same command "
+                f"(every finished chunk is stored, and a rerun resumes after it)")
+    if name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")) or "malformed" in text or "not a database" in text:
+        return (f"{store} is damaged ({text}); restore it from a copy or give a new --store "
+                f"(sqlite3 {path or 'STORE'} .recover may salvage its episodes)")
+    if "locked" in text or "busy" in text:
+        return (f"{store} is locked by another process (another sweep writing to it?); "
+                f"wait for it to finish, or give another --store")
+    if name.startswith("SQLITE_IOERR") or "disk I/O error" in text:
+        return (f"cannot {doing} {store}: disk I/O error ({text}); check the disk and rerun the same command "
+                f"(a rerun resumes after the last stored chunk)")
+    return f"cannot {doing} {store} ({text}); check the file or give another --store"
+
+
+def _faults(doing: str):
+    """A store method whose SQLite errors (a damaged file, a full disk) become one-line StoreErrors.
+    The failed write's transaction is rolled back (`with self.db`), so nothing stored is lost."""
+    def decorate(method):
+        @functools.wraps(method)
+        def guarded(self, *args, **kwargs):
+            try:
+                return method(self, *args, **kwargs)
+            except StoreError:
+                raise
+            except Exception as err:
+                cause = _sqlite_cause(err)
+                if cause is None:
+                    raise
+                raise StoreError(fault_line(self.path, cause, doing)) from None
+        return guarded
+    return decorate
+
+
 @dataclass(frozen=True)
 class EpisodeKey:
     policy_digest: str
@@ -113,6 +165,13 @@ class ResultsStore:
         try:
             if existed:
                 check = self._connect_readonly(timeout)
+                if not readonly and _no_tables(check):
+                    # Another process may be creating this store this moment (its schema is not
+                    # committed yet): wait for its write lock, then look again, instead of refusing
+                    # the half-made file as foreign. A file still without tables is refused as before.
+                    check.close()
+                    self._wait_for_writer(timeout)
+                    check = self._connect_readonly(timeout)
                 try:
                     self._check_existing(check)
                 except BaseException:
@@ -141,6 +200,15 @@ class ResultsStore:
         except StoreError:
             self._abandon()
             raise
+
+    def _wait_for_writer(self, timeout: float) -> None:
+        """Take and release the store's write lock (waiting up to `timeout` for a writer), writing nothing."""
+        db = sqlite3.connect(self.path, timeout=timeout)
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            db.rollback()
+        finally:
+            db.close()
 
     def _abandon(self) -> None:
         if self.db is not None:
@@ -249,6 +317,7 @@ class ResultsStore:
         self.close()
 
     # ---- writing ----------------------------------------------------------------------------------
+    @_faults("write")
     def start_run(self, protocol: str, protocol_digest: str, protocol_text: str, provenance: dict) -> int:
         with self.db:
             cur = self.db.execute(
@@ -256,6 +325,7 @@ class ResultsStore:
                 (time.time(), protocol, protocol_digest, protocol_text, json.dumps(provenance, sort_keys=True)))
         return int(cur.lastrowid)
 
+    @_faults("write")
     def add_policy(self, digest: str, source: str, task, method: str, training_seed: int, env_steps: int,
                    metadata: dict) -> None:
         with self.db:
@@ -263,10 +333,17 @@ class ResultsStore:
                             (digest, source, task, method, int(training_seed), int(env_steps),
                              json.dumps(metadata, sort_keys=True, default=str)))
 
-    def add_episodes(self, rows: list[dict]) -> int:
-        """Insert a chunk atomically; rows already stored are skipped. Returns how many were new."""
+    @_faults("write")
+    def add_episodes(self, rows: list[dict], before_write=None) -> int:
+        """Insert a chunk atomically; rows already stored are skipped. Returns how many were new.
+        `before_write()`, if given, runs first inside the same write transaction (holding the store's
+        write lock), so what it checks cannot change before the rows are in; raising refuses the chunk."""
         values = [tuple(_column(row, c) for c in EPISODE_COLUMNS) for row in rows]
         with self.db:
+            if before_write is not None:
+                if not self.db.in_transaction:
+                    self.db.execute("BEGIN IMMEDIATE")
+                before_write()
             before = self.db.total_changes
             self.db.executemany(
                 f"INSERT OR IGNORE INTO episodes ({', '.join(EPISODE_COLUMNS)}) "
@@ -274,12 +351,14 @@ class ResultsStore:
             return self.db.total_changes - before
 
     # ---- reading ----------------------------------------------------------------------------------
+    @_faults("read")
     def done_keys(self, policy_digest: str, task: str, protocol: str, deterministic: bool) -> set[tuple[str, int]]:
         rows = self.db.execute(
             "SELECT cell, episode_seed FROM episodes WHERE policy_digest=? AND task=? AND protocol=? AND deterministic=?",
             (policy_digest, task, protocol, int(deterministic)))
         return {(cell, int(seed)) for cell, seed in rows}
 
+    @_faults("read")
     def protocol_runs(self, protocol: str) -> list[tuple[int, str, str]]:
         """(run_id, protocol_text, provenance) of the runs that stored episodes under `protocol`,
         oldest first: what a resume compares its protocol's definition against."""
@@ -288,6 +367,20 @@ class ResultsStore:
             "(SELECT DISTINCT run_id FROM episodes WHERE protocol = ?) ORDER BY run_id", (protocol,))
         return [(int(run_id), text, prov) for run_id, text, prov in rows]
 
+    @_faults("read")
+    def runs_named(self, protocol: str, after: int = 0) -> list[tuple[int, str, str]]:
+        """(run_id, protocol_text, provenance) of every run of `protocol` after `after`, stored episodes
+        or not (one started by a sweep running beside this one has none yet)."""
+        rows = self.db.execute("SELECT run_id, protocol_text, provenance FROM runs WHERE protocol = ? AND run_id > ? "
+                               "ORDER BY run_id", (protocol, int(after)))
+        return [(int(run_id), text, prov) for run_id, text, prov in rows]
+
+    @_faults("read")
+    def run_has_episodes(self, run_id: int, protocol: str) -> bool:
+        return self.db.execute("SELECT 1 FROM episodes WHERE protocol = ? AND run_id = ? LIMIT 1",
+                               (protocol, int(run_id))).fetchone() is not None
+
+    @_faults("read")
     def episode_runs(self, protocol: str, policy_digest: str, task: str, deterministic: bool
                      ) -> list[tuple[int, str, int]]:
         """(run_id, provenance, episodes) of the runs that stored this policy's episodes of `protocol`
@@ -298,6 +391,7 @@ class ResultsStore:
             "GROUP BY r.run_id ORDER BY r.run_id", (protocol, policy_digest, task, int(deterministic)))
         return [(int(run_id), prov, int(count)) for run_id, prov, count in rows]
 
+    @_faults("read")
     def policy_metadata(self, policy_digest: str) -> dict:
         """The metadata a sweep stored with a policy (obs_keys, frame_stack, ...); {} if none."""
         row = self.db.execute("SELECT metadata FROM policies WHERE policy_digest = ?", (policy_digest,)).fetchone()
@@ -309,9 +403,11 @@ class ResultsStore:
             return {}
         return value if isinstance(value, dict) else {}
 
+    @_faults("read")
     def count(self) -> int:
         return int(self.db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
 
+    @_faults("read")
     def episodes(self, protocol: str | None = None):
         """All episodes (optionally of one protocol) as a pandas DataFrame."""
         import pandas as pd
@@ -322,6 +418,7 @@ class ResultsStore:
         frame["deterministic"] = frame["deterministic"].astype(bool)
         return frame
 
+    @_faults("read")
     def runs(self):
         import pandas as pd
 
