@@ -82,6 +82,23 @@ def evaluate_agent(agent, info: PolicyInfo, task: str, episodes: int, device: st
             "eval_episodes": len(results), "eval_mean_return": float(np.mean([r.episode_return for r in results]))}
 
 
+
+def _drop_curve_rows_after(path: Path, step: int) -> None:
+    """A run killed without saving (SIGKILL, power) wrote curve rows for updates its checkpoint does
+    not hold; the resume redoes those updates, so their rows go: one row per update, wall time rising."""
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        fields, rows = reader.fieldnames, list(reader)
+    kept = [r for r in rows if r.get("env_steps") and float(r["env_steps"]) <= step]
+    if fields is None or len(kept) == len(rows):
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(kept)
+    os.replace(tmp, path)
+
 def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
     spec_task = get_task(task)
@@ -153,6 +170,8 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     threads = int(os.environ.get("M3L_TRAIN_THREADS", "1"))
     bar = _progress(progress, cfg.total_steps, global_step, out.name)
     curve_exists = paths["curve"].is_file() and resume
+    if curve_exists:
+        _drop_curve_rows_after(paths["curve"], global_step)
 
     def save(step: int, losses: dict) -> None:
         wall = wall_before + time.time() - start

@@ -117,6 +117,27 @@ def test_resume_continues_at_the_saved_step(tmp_path):
     assert steps == sorted(steps) and steps[-1] == 1024 and steps.count(0) == 1  # one curve, appended
 
 
+def test_a_resume_after_a_kill_drops_the_curve_rows_its_checkpoint_does_not_hold(tmp_path):
+    """SIGKILL after some updates were logged but before the next checkpoint: the resume redoes those
+    updates, so the curve keeps one row per step and its wall time never goes backwards."""
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=512)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=1)
+    train("insertion", "e2e", 1, cfg, out, progress=False, log=lambda *_: None)
+    curve = paths_for(out)["curve"]
+    rows = _curve(out)
+    lost = dict(rows[-1], env_steps="768", wall_time_s="99999")  # logged by an update the kill lost
+    with open(curve, "a", newline="") as handle:
+        csv.DictWriter(handle, fieldnames=list(rows[0])).writerow(lost)
+    train("insertion", "e2e", 1, replace(cfg, total_steps=1024), out, resume=True, progress=False,
+          log=lambda *_: None)
+    after = _curve(out)
+    steps = [int(r["env_steps"]) for r in after]
+    walls = [float(r["wall_time_s"]) for r in after]
+    assert steps == sorted(set(steps)) and steps[-1] == 1024, steps  # no step twice
+    assert walls == sorted(walls) and max(walls) < 99999
+
+
 def test_resume_keeps_the_window_of_recent_training_episodes(tmp_path):
     # The curve's training-episode success is over the last 100 episodes; a resume used to start that
     # window empty, so the first rows after it stood on a handful of episodes (a spike or a dip).
