@@ -472,3 +472,26 @@ def test_an_empty_foreign_sqlite_file_is_still_refused_unchanged(tmp_path):
     with pytest.raises(StoreError, match="not an m3l-eval results store"):
         ResultsStore(path)
     assert path.read_bytes() == before
+
+
+# ---- frozen-encoder files -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("config", [None, "{not json", '{"img_size": 64}', '{"img_size": 64, "patch_size": 16, '
+                                    '"embed_dim": -8, "depth": 1, "num_heads": 2, "mlp_ratio": 4.0, '
+                                    '"mean": [0, 0, 0], "std": [1, 1, 1]}'])
+def test_a_malformed_frozen_encoder_file_is_one_line(tmp_path, capsys, config):
+    import torch
+    from safetensors.torch import save_file
+
+    from m3l_eval.models.frozen import FORMAT
+
+    path = tmp_path / "enc.safetensors"
+    meta = {"format": FORMAT, **({"config": config} if config is not None else {})}
+    save_file({"w": torch.zeros(2)}, str(path), metadata=meta)
+    before = path.read_bytes()
+    out = tmp_path / "run" / "x.safetensors"
+    assert main(["train", "--task", "door", "--method", "frozen", "--encoder", str(path), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in captured.err and str(path) in err, err
+    assert path.read_bytes() == before and not out.exists()

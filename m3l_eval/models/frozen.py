@@ -126,8 +126,32 @@ def read_encoder_file(path) -> tuple[ViTConfig, dict[str, torch.Tensor]]:
     if meta.get("format") != FORMAT:
         raise FrozenEncoderError(f"{path}: not a frozen encoder file (format {meta.get('format')!r}, "
                                  f"expected {FORMAT!r}; see tools/convert_frozen_encoder.py)")
-    cfg = ViTConfig.from_dict(json.loads(meta["config"]))
+    try:
+        raw = json.loads(meta["config"])
+        cfg = ViTConfig.from_dict(raw)
+    except (KeyError, ValueError, TypeError) as err:
+        raise FrozenEncoderError(f"{path}: its config metadata is missing or malformed ({type(err).__name__}: "
+                                 f"{str(err)[:200]}); write the file with tools/convert_frozen_encoder.py") from None
+    problem = _config_problem(cfg)
+    if problem:
+        raise FrozenEncoderError(f"{path}: config {problem}; write the file with tools/convert_frozen_encoder.py")
     return cfg, tensors
+
+
+def _config_problem(cfg: ViTConfig) -> str | None:
+    """The first impossible value of a ViT config read from a file, as a phrase, or None."""
+    for key in ("img_size", "patch_size", "embed_dim", "depth", "num_heads"):
+        value = getattr(cfg, key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            return f"{key} must be an integer of at least 1, got {value!r}"
+    if cfg.img_size % cfg.patch_size or cfg.embed_dim % cfg.num_heads:
+        return (f"img_size {cfg.img_size} must be a multiple of patch_size {cfg.patch_size} and embed_dim "
+                f"{cfg.embed_dim} of num_heads {cfg.num_heads}")
+    numbers = (cfg.mlp_ratio, *cfg.mean, *cfg.std)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers) \
+            or not cfg.mlp_ratio > 0 or len(cfg.mean) != 3 or len(cfg.std) != 3 or not all(v > 0 for v in cfg.std):
+        return "mlp_ratio must be positive and mean, std three numbers each (std positive)"
+    return None
 
 
 def write_encoder_file(path, cfg: ViTConfig, state_dict: dict[str, torch.Tensor]) -> None:
