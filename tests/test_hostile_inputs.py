@@ -4,8 +4,10 @@ exit status 2 (or a clean resume, for faults), with nothing stored lost.
 A new defect of a kind belongs in its kind's section, so the next one like it is caught here.
 """
 
+import json
 import sqlite3
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -495,3 +497,32 @@ def test_a_malformed_frozen_encoder_file_is_one_line(tmp_path, capsys, config):
     err = captured.err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in captured.err and str(path) in err, err
     assert path.read_bytes() == before and not out.exists()
+
+
+# ---- report folders -----------------------------------------------------------------------------
+
+def test_a_report_write_killed_half_way_leaves_a_folder_the_same_command_may_write_again(tmp_path, monkeypatch):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent / "report"))
+    from simstore import NOISE_CELLS, fill_store
+
+    from m3l_eval.report import build
+    from m3l_eval.report.folders import check_output_folder, is_report_folder
+    store = tmp_path / "s.sqlite"
+    fill_store(store, {"m3l": {c: 0.5 for c in NOISE_CELLS}}, episodes=4)
+    with ResultsStore(store) as s:
+        episodes = s.episodes()
+    out = tmp_path / "report"
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build, "html_page", killed)  # the kill lands after the tables and figures
+    with pytest.raises(KeyboardInterrupt):
+        build.write_report(out, episodes, examples=False, reconstructions=False, log=lambda *_: None)
+    assert any(out.rglob("*.csv")) and is_report_folder(out)
+    assert check_output_folder(out) == out  # the rerun is allowed in, not refused as someone else's folder
+    monkeypatch.undo()
+    build.write_report(out, episodes, examples=False, reconstructions=False, log=lambda *_: None)
+    assert json.loads((out / "report.json").read_text())["complete"] is True

@@ -195,6 +195,17 @@ def _latex_frame(frame: pd.DataFrame) -> pd.DataFrame:
 
 # ---- the report -----------------------------------------------------------------------------------
 
+def _claim_report_folder(out: Path) -> None:
+    """Mark the folder as a report's before anything else is written, so a write killed half-way leaves
+    a folder the same command may write again (the complete marker replaces this one at the end)."""
+    from m3l_eval.report.folders import REPORT_MARKER, is_report_folder
+
+    out.mkdir(parents=True, exist_ok=True)
+    if not is_report_folder(out):
+        marker = {"generated": None, "figures": [], "complete": False}
+        (out / REPORT_MARKER).write_text(json.dumps(marker, indent=2), encoding="utf-8")
+
+
 def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, policies: pd.DataFrame | None = None,
                  *, title: str = "m3l-eval report", source: str = "", level: float = 0.95, alpha: float = 0.05,
                  break_threshold: float = 0.5, noise_x: str = "sigma", examples: bool = True,
@@ -206,6 +217,7 @@ def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, 
     if noise_x not in ("sigma", "variance"):
         raise ValueError(f"noise_x must be 'sigma' or 'variance', got {noise_x!r}")
     out = Path(out)
+    _claim_report_folder(out)
     writer = _Writer(out, log)
     a = analyse(episodes, runs, level=level, alpha=alpha, break_threshold=break_threshold,
                 band_min_seeds=band_min_seeds)
@@ -283,7 +295,7 @@ def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, 
     meta = {"title": title, "source": source, "generated": generated, "level": level, "alpha": alpha,
             "break_threshold": break_threshold, "noise_x": noise_x, "episodes": int(len(episodes)),
             "figures": [f.name for f in writer.result.figures], "skipped": writer.result.skipped,
-            "warnings": a.warnings}
+            "warnings": a.warnings, "complete": True}
     writer.file("report.json", json.dumps(meta, indent=2))
     meta["files"] = sorted(str(p.relative_to(out)) for p in writer.result.files)
     (out / "report.json").write_text(json.dumps(meta, indent=2), encoding="utf-8")
