@@ -57,10 +57,21 @@ def _missing_methods(present, wanted) -> str:
     return f" (no data for {', '.join(absent)})" if absent else ""
 
 
+def _claim_paper_folder(out: Path) -> None:
+    """Mark the folder as paper figures' (their README's title line) before drawing, so a run killed
+    half-way leaves a folder the same command may draw into again; the full README replaces it."""
+    from m3l_eval.report.folders import is_paper_folder
+
+    out.mkdir(parents=True, exist_ok=True)
+    if not is_paper_folder(out):
+        (out / "README.md").write_text(f"{PAPER_TITLE}\n\n(being drawn)\n", encoding="utf-8")
+
+
 def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, policies: pd.DataFrame | None, *,
                         curve_dirs=(".",), level: float = 0.95, alpha: float = 0.05, render: bool = True,
                         command: str = "", log: Callable[[str], None] = print) -> PaperResult:
     out = Path(out)
+    _claim_paper_folder(out)
     writer = _Writer(out, log, figures=".")
     result = PaperResult(out)
     policies = policies if policies is not None else pd.DataFrame(columns=["policy_digest", "source", "task", "method",
