@@ -18,32 +18,26 @@ from m3l_eval.envs.registry import TASKS, TaskSpec, UnknownTaskError, get_task, 
 # import, which installs filters of its own.)
 warnings.filterwarnings("ignore", message=r".*m3l_eval/Insertion-v0 is out of date")
 
+# What both insertion versions share: only their contacts differ.
+_INSERTION = dict(max_episode_steps=300, factors=_INSERTION_FACTORS, colour_option="peg_rgba", colours=_PEG_COLOURS,
+                  object_set_option="peg", object_sets=tuple(_PEG_SETS))
+
 register_task(TaskSpec(
     name="insertion",
     env_id="m3l_eval/Insertion-v0",
     entry_point="m3l_eval.envs.insertion:InsertionEnv",
-    max_episode_steps=300,
     description="(v0, kept so its policies and stores keep their meaning; new work uses insertion_v1) Insert a peg held by friction in a two-finger tactile gripper into a matching hole "
                 "(1.5 mm clearance per side, 3 mm chamfer); 6 training and 3 held-out peg shapes, 3 holders.",
-    factors=_INSERTION_FACTORS,
-    colour_option="peg_rgba",
-    colours=_PEG_COLOURS,
-    object_set_option="peg",
-    object_sets=tuple(_PEG_SETS),
+    **_INSERTION,
 ))
 
 register_task(TaskSpec(
     name="insertion_v1",
     env_id="m3l_eval/Insertion-v1",
     entry_point="m3l_eval.envs.insertion:InsertionV1Env",
-    max_episode_steps=300,
     description="Insertion with v1 contacts (the default since v1 shipped): a peg pressed down beside the hole "
                 "still slides toward it on a broad holder block (35 mm walls, soft friction 0.3, a light press).",
-    factors=_INSERTION_FACTORS,
-    colour_option="peg_rgba",
-    colours=_PEG_COLOURS,
-    object_set_option="peg",
-    object_sets=tuple(_PEG_SETS),
+    **_INSERTION,
 ))
 
 register_task(TaskSpec(

@@ -47,8 +47,7 @@ class InsertionExpert:
         """The action for a gripper target: in `env`'s workspace (any version), or v0's."""
         if env is not None:
             return env.unwrapped.action_for_target(gripper_target)
-        span = ins.WORKSPACE_HIGH - ins.WORKSPACE_LOW
-        return np.clip(2.0 * (gripper_target - ins.WORKSPACE_LOW) / span - 1.0, -1.0, 1.0).astype(np.float32)
+        return ins.action_for_target(gripper_target)
 
 
 class DoorExpert:

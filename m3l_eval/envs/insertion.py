@@ -67,6 +67,11 @@ FACTORS = {
 }
 
 
+def action_for_target(gripper_target, low=WORKSPACE_LOW, high=WORKSPACE_HIGH) -> np.ndarray:
+    """The action in [-1, 1]^3 whose servo target is `gripper_target` in the workspace [low, high] (v0's by default)."""
+    return np.clip(2.0 * (np.asarray(gripper_target) - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)
+
+
 @functools.lru_cache(maxsize=4)
 def _compiled_model(image_size: int, version: str) -> mujoco.MjModel:
     return scene.build_model(image_size, scene.DYNAMICS[version])
@@ -219,8 +224,7 @@ class InsertionEnv(TactileTaskEnv):
 
     def action_for_target(self, gripper_target: np.ndarray) -> np.ndarray:
         """The action whose servo target is `gripper_target`, clipped to the workspace."""
-        span = self.workspace_high - self.workspace_low
-        return np.clip(2.0 * (np.asarray(gripper_target) - self.workspace_low) / span - 1.0, -1.0, 1.0).astype(np.float32)
+        return action_for_target(gripper_target, self.workspace_low, self.workspace_high)
 
     # ---- read-outs -------------------------------------------------------------------------------
     def peg_position(self) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import platform
 import subprocess
@@ -33,8 +34,11 @@ def git_commit() -> str | None:
     return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
+@functools.lru_cache(maxsize=1)
 def task_asset_digest() -> str:
-    """sha256 over the task code and assets (m3l_eval/envs): a change to any task changes it."""
+    """sha256 over the task code and assets (m3l_eval/envs): a change to any task changes it. Read once
+    per process (every run's provenance and every resume check asks for it; the files do not change
+    under a running process)."""
     envs = Path(m3l_eval.__file__).resolve().parent / "envs"
     h = hashlib.sha256()
     for path in sorted(p for p in envs.rglob("*") if p.is_file() and p.suffix in (".py", ".xml", ".png", ".stl", ".obj")):
