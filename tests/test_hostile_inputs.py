@@ -230,6 +230,25 @@ def test_a_huge_quoted_name_gives_a_short_line_with_its_mend(capsys, tmp_path):
     assert len(err) < 1200 and "\x1b" not in err
 
 
+@pytest.mark.parametrize("key", ["task", "method"])
+def test_a_huge_name_inside_a_checkpoint_gives_a_short_escaped_line(capsys, tmp_path, key):
+    """A checkpoint's metadata is the file author's text: a 2 MB task or method name with a screen
+    clear in it reaches the terminal as one short, escaped line, and the file is left as it was."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    shipped = Path(__file__).resolve().parents[1] / "policies" / "insertion_v1-privileged-s0.safetensors"
+    with safe_open(str(shipped), framework="pt") as handle:
+        metadata = dict(handle.metadata())
+    metadata[key] = "x" * 2_000_000 + "\x1b[2J"
+    bad = tmp_path / "huge-name.safetensors"
+    save_file(load_file(str(shipped)), str(bad), metadata=metadata)
+    before = bad.read_bytes()
+    err = one_line_exit_2(capsys, ["card", str(bad), "--episodes", "1"], str(bad)[:40], "characters cut")
+    assert len(err) < 1200 and "\x1b" not in err
+    assert bad.read_bytes() == before
+
+
 def test_one_line_escapes_control_characters_and_keeps_both_ends():
     from m3l_eval.cli import one_line
 

@@ -34,14 +34,23 @@ def git_commit() -> str | None:
     return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
+# Files under m3l_eval/envs that do not define what a task is: the scripted experts are policies (their
+# code is the built-in policies' version, evaluate/resume_checks.py), the oracles are diagnostics.
+NOT_TASK_CODE = frozenset({"experts.py", "insertion_oracles.py"})
+
+
 @functools.lru_cache(maxsize=1)
 def task_asset_digest() -> str:
-    """sha256 over the task code and assets (m3l_eval/envs): a change to any task changes it. Read once
-    per process (every run's provenance and every resume check asks for it; the files do not change
-    under a running process)."""
-    envs = Path(m3l_eval.__file__).resolve().parent / "envs"
+    """sha256 over the task code and assets (m3l_eval/envs, less NOT_TASK_CODE): a change to any task
+    changes it. Read once per process (every run's provenance and every resume check asks for it; the
+    files do not change under a running process)."""
+    return folder_digest(Path(m3l_eval.__file__).resolve().parent / "envs")
+
+
+def folder_digest(envs: Path) -> str:
     h = hashlib.sha256()
-    for path in sorted(p for p in envs.rglob("*") if p.is_file() and p.suffix in (".py", ".xml", ".png", ".stl", ".obj")):
+    for path in sorted(p for p in envs.rglob("*") if p.is_file() and p.suffix in (".py", ".xml", ".png", ".stl", ".obj")
+                       and p.relative_to(envs).as_posix() not in NOT_TASK_CODE):
         h.update(str(path.relative_to(envs)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()

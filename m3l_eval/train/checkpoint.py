@@ -230,6 +230,12 @@ def read_metadata(path) -> dict:
                 raise _damaged(path, f"{key} is not a JSON object")
     if not raw["task"]:
         raise _damaged(path, "names no task")
+    from m3l_eval.envs import UnknownTaskError, get_task  # here, not at import: envs pull in MuJoCo
+
+    try:
+        get_task(raw["task"])
+    except UnknownTaskError as err:
+        raise CheckpointError(f"{path}: checkpoint of a task this m3l-eval does not have ({err})") from None
     try:
         get_method(raw["method"])
     except UnknownMethodError:

@@ -83,21 +83,26 @@ def evaluate_agent(agent, info: PolicyInfo, task: str, episodes: int, device: st
 
 
 
-def _drop_curve_rows_after(path: Path, step: int) -> None:
+def _drop_curve_rows_after(path: Path, step: int) -> float:
     """A run killed without saving (SIGKILL, power) wrote curve rows for updates its checkpoint does
-    not hold; the resume redoes those updates, so their rows go: one row per update, wall time rising."""
+    not hold; the resume redoes those updates, so their rows go: one row per update, wall time rising.
+    Returns the last kept row's wall time (0 for none): it can exceed the checkpoint's, which was saved
+    before that step's evaluation ran, and the resumed rows must not go back in time."""
     with open(path, newline="") as handle:
         reader = csv.DictReader(handle)
         fields, rows = reader.fieldnames, list(reader)
     kept = [r for r in rows if r.get("env_steps") and float(r["env_steps"]) <= step]
+    walls = [float(r["wall_time_s"]) for r in kept if r.get("wall_time_s")]
+    last_wall = walls[-1] if walls else 0.0
     if fields is None or len(kept) == len(rows):
-        return
+        return last_wall
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
         writer.writerows(kept)
     os.replace(tmp, path)
+    return last_wall
 
 def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
@@ -171,7 +176,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     bar = _progress(progress, cfg.total_steps, global_step, out.name)
     curve_exists = paths["curve"].is_file() and resume
     if curve_exists:
-        _drop_curve_rows_after(paths["curve"], global_step)
+        wall_before = max(wall_before, _drop_curve_rows_after(paths["curve"], global_step))
 
     def save(step: int, losses: dict) -> None:
         wall = wall_before + time.time() - start

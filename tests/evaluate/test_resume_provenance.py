@@ -120,3 +120,21 @@ def test_a_checkpoint_trained_with_another_mujoco_is_named_in_one_line(tmp_path,
     resume_checks.note_checkpoint_versions(str(checkpoint), lines.append)
     resume_checks.note_checkpoint_versions("expert", lines.append)
     assert len(lines) == 1
+
+
+def test_the_task_asset_digest_follows_task_code_and_not_the_experts_or_oracles(tmp_path):
+    """An edit to a task's code or assets changes the digest (so a resume onto older episodes is
+    refused); an edit to the scripted experts (the built-in policies' version) or the oracles does not."""
+    import shutil
+
+    from m3l_eval.store.provenance import folder_digest, task_asset_digest
+
+    envs = tmp_path / "envs"
+    shutil.copytree(ROOT / "m3l_eval" / "envs", envs, ignore=shutil.ignore_patterns("__pycache__"))
+    before = folder_digest(envs)
+    assert before == task_asset_digest()
+    for name in ("experts.py", "insertion_oracles.py"):
+        (envs / name).write_text((envs / name).read_text() + "\n# an edit\n")
+    assert folder_digest(envs) == before
+    (envs / "insertion_scene.py").write_text((envs / "insertion_scene.py").read_text() + "\n# an edit\n")
+    assert folder_digest(envs) != before
