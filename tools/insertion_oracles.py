@@ -8,10 +8,15 @@ for every oracle and version:
 - held high for 40 steps over the hole, then down (align first, then down);
 - the same with the hole known to N(0, 3 mm) per axis;
 - a Gaussian policy (std 0.3 in action units) whose mean goes straight down over the true hole;
+- the same policy blind, over the middle of the hole's range (what a policy that ignores its
+  observation reaches by its noise alone);
 - the scripted expert.
-Optionally, the shipped privileged policy told the hole with a per-episode Gaussian error.
+Optionally, the blind policy at other noise levels, and the shipped privileged policy told the hole
+with a per-episode Gaussian error.
 
     python tools/insertion_oracles.py [--task insertion_v1] [--episodes 30] [--first-seed 0] [--sigmas 0 2 4]
+    python tools/insertion_oracles.py --task insertion_v1 --episodes 100 --first-seed 2000000 \
+        --blind-stds 0 0.2 0.3 0.4 0.5 0.7     # the blind floor on the model cards' seeds
 
 Measured (30 episodes, seeds 0-29; docs/design-notes.md, "Insertion-v1"): the authors' Insertion-v0
 9 / 11 / 30 / 10 / 13 of 30 on the first five; this project's v0 0 / 0 / 30 / 25 / 13; v1 30 / 23 /
@@ -61,10 +66,17 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--sigmas", type=float, nargs="*", default=[], help="privileged policy's hole error (mm)")
     parser.add_argument("--policy", default="policies/insertion_v1-privileged-s0.safetensors")
+    parser.add_argument("--blind-stds", type=float, nargs="*", default=[],
+                        help="the blind Gaussian policy at these action stds only (skips the other oracles)")
     args = parser.parse_args()
     tasks = args.task or ["insertion", "insertion_v1"]
     print(f"episode seeds {args.first_seed}-{args.first_seed + args.episodes - 1}, successes of {args.episodes}:")
     print(f"  {'oracle':36s}" + "".join(f"{t:>14s}" for t in tasks))
+    if args.blind_stds:
+        for std in args.blind_stds:
+            wins = [sum(run_oracle("blind Gaussian policy", t, args.episodes, args.first_seed, std=std)) for t in tasks]
+            print(f"  {f'blind Gaussian policy, std {std:g}':36s}" + "".join(f"{w:>14d}" for w in wins), flush=True)
+        return
     for oracle in ORACLES:
         wins = [sum(run_oracle(oracle, t, args.episodes, args.first_seed)) for t in tasks]
         print(f"  {oracle:36s}" + "".join(f"{w:>14d}" for w in wins), flush=True)

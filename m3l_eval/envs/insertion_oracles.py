@@ -9,6 +9,9 @@ environment on the same seeds (`tools/insertion_oracles.py` prints them; tests p
 - held high for 40 steps over the hole, then down (align first, then down);
 - the same with the hole known to N(0, 3 mm) per axis;
 - a Gaussian policy (std 0.3 in action units) whose mean goes straight down over the true hole;
+- the same Gaussian policy blind: its mean goes straight down over the middle of the range, so it
+  ignores the observation, and any success is the noise's search (the floor a policy that does not
+  see the hole reaches; its std can be chosen);
 - the scripted expert.
 """
 
@@ -28,7 +31,7 @@ HOLE_ERROR_M = 3e-3  # the noisy oracle's error per axis
 GAUSS_STD = 0.3  # the Gaussian policy's std per action dimension
 
 ORACLES = ("straight down", "down, then align", "align, then down", "align to hole +- 3 mm, then down",
-           "Gaussian policy over the hole", "expert")
+           "Gaussian policy over the hole", "blind Gaussian policy", "expert")
 
 
 def _target(oracle: str, t: int, hole: np.ndarray, error: np.ndarray, low_z: float) -> np.ndarray:
@@ -44,8 +47,10 @@ def _target(oracle: str, t: int, hole: np.ndarray, error: np.ndarray, low_z: flo
     raise ValueError(f"unknown oracle {oracle!r}; available: {ORACLES}")
 
 
-def run_oracle(oracle: str, task: str = "insertion_v1", episodes: int = 30, first_seed: int = 0) -> list[bool]:
-    """Per episode (seeds first_seed, first_seed + 1, ...): did the oracle insert the peg?"""
+def run_oracle(oracle: str, task: str = "insertion_v1", episodes: int = 30, first_seed: int = 0,
+               std: float = GAUSS_STD) -> list[bool]:
+    """Per episode (seeds first_seed, first_seed + 1, ...): did the oracle insert the peg? `std`: the
+    Gaussian policies' action noise."""
     env = gym.make(get_task(task).env_id, obs_keys=("state",))
     u = env.unwrapped
     rng = np.random.default_rng(0)  # the noisy and Gaussian oracles' draws, the same for every version
@@ -58,9 +63,10 @@ def run_oracle(oracle: str, task: str = "insertion_v1", episodes: int = 30, firs
         for t in range(env.spec.max_episode_steps):
             if oracle == "expert":
                 action = expert()
-            elif oracle == "Gaussian policy over the hole":
-                mean = u.action_for_target(np.array([hole[0], hole[1], u.workspace_low[2]]))
-                action = mean + rng.normal(0.0, GAUSS_STD, 3).astype(np.float32)
+            elif oracle in ("Gaussian policy over the hole", "blind Gaussian policy"):
+                xy = hole if oracle == "Gaussian policy over the hole" else MIDDLE_XY
+                mean = u.action_for_target(np.array([xy[0], xy[1], u.workspace_low[2]]))
+                action = mean + rng.normal(0.0, std, 3).astype(np.float32)
             else:
                 action = u.action_for_target(_target(oracle, t, hole, error, u.workspace_low[2]))
             _, _, terminated, truncated, info = env.step(action)

@@ -26,6 +26,15 @@ def test_v1_oracles_reach_the_reference_rates(oracle, at_least):
     assert sum(run_oracle(oracle, "insertion_v1", EPISODES)) >= at_least
 
 
+def test_a_policy_blind_to_the_hole_stays_well_below_one_that_sees_it():
+    # The same Gaussian noise around a mean that ignores the observation (the middle of the hole's
+    # range) and around one over the true hole: if the task ever stopped needing the hole's position
+    # (a wider hole, a stronger slide), the two would meet. Seeds 0-19: 8 blind, 20 over the hole.
+    blind = sum(run_oracle("blind Gaussian policy", "insertion_v1", 20))
+    sees = sum(run_oracle("Gaussian policy over the hole", "insertion_v1", 20))
+    assert blind <= sees - 6, (blind, sees)
+
+
 def test_on_v0_a_peg_pressed_down_early_stays_stuck():
     # What v1 changes: the same oracle on v0 (and v0 is unchanged by v1's arrival).
     assert sum(run_oracle("down, then align", "insertion", 10)) <= 1
