@@ -375,14 +375,28 @@ def _read_protocol(path):
                             f"or give another .toml") from None
 
 
-def _check_out(path, kind: str = "report", flag: str = "--out"):
-    """An output folder checked before any work (see m3l_eval.report.folders)."""
+def _check_out(path, kind: str = "report", flag: str = "--out", store=None):
+    """An output folder checked before any work, and against the store it is to be drawn from (a
+    StoreRef; see m3l_eval.report.folders)."""
     from m3l_eval.report.folders import OutputError, check_output_folder
 
     try:
-        return check_output_folder(path, kind, flag)
+        return check_output_folder(path, kind, flag, store=store)
     except OutputError as err:
         raise UsageError(str(err)) from None
+
+
+def _sweep_store_ref(path):
+    """The StoreRef a sweep's --out is checked against before the sweep: the store's as it is now (one
+    not created yet has no identity, so a folder drawn from any store is refused)."""
+    from m3l_eval.report.folders import path_ref, store_ref
+    from m3l_eval.store import ResultsStore, StoreError
+
+    try:
+        with ResultsStore(path, readonly=True) as store:
+            return store_ref(store)
+    except (StoreError, OSError):
+        return path_ref(path)  # absent, empty or unusable: the sweep says so in its own words
 
 
 def _policy_options(args):
@@ -411,7 +425,7 @@ def _cmd_sweep(args) -> int:
     from m3l_eval.evaluate.executors import ExecutorError, make_executor
     from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
     from m3l_eval.evaluate.policies import PolicyRunError
-    from m3l_eval.report import format_success_table, success_table
+    from m3l_eval.report import format_cell_table, sweep_cells
     from m3l_eval.store import ResultsStore, StoreError
 
     path = args.protocol if args.command == "run" else str(protocols_dir() / SWEEPS[args.sweep])
@@ -421,7 +435,8 @@ def _cmd_sweep(args) -> int:
     if args.batch_size < 1:
         raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
     if args.out:
-        _check_out(args.out)
+        _check_out(args.out)  # the folder's shape first, before any store is opened
+        _check_out(args.out, store=_sweep_store_ref(args.store))
     try:
         protocol = _read_protocol(path)
         if args.episodes is not None:
@@ -444,7 +459,8 @@ def _cmd_sweep(args) -> int:
         print(f"resuming: {plan.skipped_episodes} of {plan.total_episodes} episodes already in {args.store}")
     try:
         with tqdm(total=todo, unit="ep", desc=protocol.name, disable=args.quiet or todo == 0) as bar:
-            execute_sweep(plan, store, executor, progress=bar, command=shlex.join(["m3l-eval", *sys.argv[1:]]))
+            written = execute_sweep(plan, store, executor, progress=bar,
+                                    command=shlex.join(["m3l-eval", *sys.argv[1:]]))
     except ProtocolError as err:  # the store changed under the plan (another sweep wrote the protocol)
         raise UsageError(str(err)) from None
     except PolicyRunError as err:  # a user's policy failed; the chunks finished before it are stored
@@ -461,23 +477,21 @@ def _cmd_sweep(args) -> int:
     episodes = episodes[pd.Series(in_plan, index=episodes.index, dtype=bool)
                         & episodes["episode_seed"].isin(protocol.seeds)
                         & (episodes["deterministic"] == (not args.stochastic))]
-    table = success_table(episodes)
-    print(format_success_table(table))
+    table = sweep_cells(episodes, store.runs())
+    print(format_cell_table(table))
+    print(f"episodes stored in {args.store}: {written} new, {plan.skipped_episodes} already there "
+          f"({len(episodes)} in this table; report them with m3l-eval report --store {args.store} --out DIR)")
     if args.out:
         from pathlib import Path
 
         out = Path(args.out)
         stored = (f"; the episodes are stored in {args.store}: write the report with "
                   f"m3l-eval report --store {args.store} --out DIR")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            table.to_csv(out / "success.csv", index=False)
-        except OSError as err:
-            raise UsageError(f"cannot write {out / 'success.csv'} ({err.strerror or err}){stored}") from None
-        print(f"wrote {out / 'success.csv'}")
         if not episodes.empty:
+            # success.csv: the sweep's own cells (this run's policies, seeds and mode) beside the report's.
             _write_report(store, episodes, out, title=f"{protocol.name}: m3l-eval report", source=str(args.store),
-                          mend=stored)
+                          mend=stored, extra_csv={"success.csv": table})
+            print(f"wrote {out / 'success.csv'}")
     store.close()
     return 0
 
@@ -506,10 +520,13 @@ def _curve_dirs(store_path) -> tuple:
 
 def _write_report(store, episodes, out, *, title, source, mend="", **options):
     from m3l_eval.report.build import read_store_frames, write_report
+    from m3l_eval.report.folders import store_ref
 
     _, runs, policies = read_store_frames(store)
+    ref = store_ref(store)
+    _check_out(out, store=ref)  # again: a sweep's store has its identity only now
     try:
-        result = write_report(out, episodes, runs, policies, title=title, source=source,
+        result = write_report(out, episodes, runs, policies, title=title, source=source, store=ref,
                               curve_dirs=_curve_dirs(store.path), log=lambda line: print(line), **options)
     except OSError as err:
         where = f" {err.filename}" if err.filename else ""
@@ -555,6 +572,9 @@ def _cmd_report(args) -> int:
     _check_out(args.out)
     store = _open_existing_store(args.store)
     try:
+        from m3l_eval.report.folders import store_ref
+
+        _check_out(args.out, store=store_ref(store))
         episodes = store.episodes()
         if episodes.empty:
             raise UsageError(f"{args.store} holds no episodes; run a sweep into it first")
@@ -633,17 +653,21 @@ def _cmd_figures(args) -> int:
     from m3l_eval.report.build import read_store_frames
     from m3l_eval.report.paper import write_paper_figures
 
+    from m3l_eval.report.folders import store_ref
+
     _check_out(args.out, kind="figures")
     extra = _curve_checkpoints(args.curves or [])
     store = _open_existing_store(args.store)
     try:
+        ref = store_ref(store)
+        _check_out(args.out, kind="figures", store=ref)
         episodes, runs, policies = read_store_frames(store)
         policies = pd.concat([policies, extra], ignore_index=True).drop_duplicates("policy_digest")
         command = ["m3l-eval", "figures", "--store", str(args.store), "--out", str(args.out),
                    *(["--no-render"] if args.no_render else []), *(["--curves", *args.curves] if args.curves else [])]
         try:
             result = write_paper_figures(Path(args.out), episodes, runs, policies, curve_dirs=_curve_dirs(args.store),
-                                         render=not args.no_render, command=shlex.join(command))
+                                         render=not args.no_render, command=shlex.join(command), store=ref)
         except OSError as err:
             where = f" {err.filename}" if err.filename else ""
             raise UsageError(f"cannot write the figures in {args.out}:{where} {err.strerror or err}") from None
@@ -720,7 +744,8 @@ def _cmd_regress(args) -> int:
         try:
             new = gate.make_baseline(run.outcomes, run.policies, protocol_path=str(protocol_arg),
                                      protocol_name=protocol.name, protocol_digest=protocol.digest, margin=float(margin),
-                                     alpha=float(alpha), command=command, environment=gate.environment())
+                                     alpha=float(alpha), command=command, environment=gate.environment(),
+                                     counts=run.counts)
             gate.write_baseline(args.baseline, new)
         except OSError as err:
             raise UsageError(f"cannot write the baseline {args.baseline} ({err.strerror or err}); give a --baseline "
@@ -777,8 +802,9 @@ def _cmd_plan(args) -> int:
 def _add_report_commands(sub) -> None:
     report = sub.add_parser("report", help="write a report folder (Markdown, HTML, CSV/LaTeX tables, figures) from a store")
     report.add_argument("--store", required=True, help="results store (SQLite) to read")
-    report.add_argument("--out", required=True, help="report folder, e.g. reports/NAME: new, empty, or holding an "
-                                                     "earlier report (anything else is refused, not overwritten)")
+    report.add_argument("--out", required=True, help="report folder, e.g. results/NAME: new, empty, or holding an "
+                                                     "earlier report of the same store (anything else is refused, "
+                                                     "not overwritten)")
     report.add_argument("--protocol", action="append", default=None, metavar="P",
                         help="only this protocol (name or .toml path; repeatable)")
     report.add_argument("--task", action="append", default=None, metavar="T",
@@ -791,16 +817,16 @@ def _add_report_commands(sub) -> None:
     report.add_argument("--noise-x", choices=["sigma", "variance"], default="sigma",
                         help="x axis of noise curves (default: sigma)")
     report.add_argument("--band-min-seeds", type=int, default=None,
-                        help="figures show the seed mean's Student-t interval from this many seeds, else the pooled "
-                             "episodes' Wilson interval (default: 3)")
+                        help="a figure shows the seed mean's Student-t interval when every method in it has this "
+                             "many seeds, else the pooled episodes' Wilson interval for all (default: 2)")
     report.add_argument("--no-examples", action="store_true", help="do not render example observations")
     report.add_argument("--no-reconstructions", action="store_true", help="do not draw MAE reconstructions")
     report.set_defaults(func=_cmd_report)
 
     figures = sub.add_parser("figures", help="the paper's appendix figures from a store (skips those without data)")
     figures.add_argument("--store", required=True, help="results store (SQLite) to read")
-    figures.add_argument("--out", default="reports/paper", help="folder: new, empty, or holding earlier paper "
-                                                                "figures (default: %(default)s)")
+    figures.add_argument("--out", default="results/paper", help="folder: new, empty, or holding paper figures drawn "
+                                                                "from the same store (default: %(default)s)")
     figures.add_argument("--no-render", action="store_true", help="skip figures that render the tasks (12b/c, 13)")
     figures.add_argument("--curves", nargs="+", metavar="CHECKPOINT", default=None,
                          help="also draw the learning curves (CURVE.csv beside each) of these checkpoints, "

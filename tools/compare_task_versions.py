@@ -37,9 +37,9 @@ def main() -> None:
     rows = pd.concat([curve_rows(c) for c in args.checkpoints], ignore_index=True)
     if args.max_steps:
         rows = rows[rows["env_steps"] <= args.max_steps]
-    fig = plots.plot_learning_curves(rows, title="same configuration and seed on each task version "
-                                                 "(solid: mean-action evaluations; dashed: training episodes, sampled)",
-                                     panels="method")
+    # Figures carry no title (their captions do): this one is the same configuration and seed on each task
+    # version; solid: mean-action evaluations, dashed: training episodes, sampled.
+    fig = plots.plot_learning_curves(rows, panels="method")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120, bbox_inches="tight")
     rows.to_csv(args.out.with_suffix(".csv"), index=False)

@@ -214,6 +214,25 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
     return written
 
 
+def run_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, *, executor=None,
+              deterministic: bool = True, batch_size: int = DEFAULT_BATCH, log: Callable[[str], None] = _stderr,
+              options: PolicyOptions | None = None, command: str = "") -> tuple[SweepPlan, int]:
+    """Plan and run a protocol for `policy_refs` into `store` (the episode path of every evaluation:
+    protocol -> cells -> episodes -> store); `executor` defaults to this process. Returns the plan and
+    the number of episodes it stored."""
+    from m3l_eval.evaluate.executors import LocalExecutor
+
+    plan = plan_sweep(protocol, policy_refs, store, deterministic=deterministic, batch_size=batch_size, log=log,
+                      options=options)
+    own = executor is None
+    executor = LocalExecutor(1) if own else executor
+    try:
+        return plan, execute_sweep(plan, store, executor, command=command)
+    finally:
+        if own:
+            executor.close()
+
+
 class _DefinitionGuard:
     """Checked in each chunk's write transaction: no other run of this protocol name with another
     definition has stored episodes. Two sweeps started together (each planned before the other wrote)

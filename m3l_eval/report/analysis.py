@@ -15,9 +15,11 @@ Units and conventions (the report's README repeats them):
   intervals; the seed-level estimate is the mean of per-seed rates with a Student-t interval on
   those rates (the pooled episodes' Wilson interval when every seed has the same rate), defined
   only with two or more seeds.
-* The *estimate* a curve or a figure plots is the seed mean with its interval when a cell has at
-  least ``band_min_seeds`` (3) seeds, else the pooled rate with its Wilson interval (about these
-  policies, not the training method); ``interval`` names it.
+* The *estimate* a curve or a figure plots is the seed mean with its seed-level interval, or the
+  pooled rate with its Wilson interval (about these policies, not the training method): one kind
+  for every method of a figure (:mod:`m3l_eval.report.intervals`); ``interval_kind`` names it and
+  ``interval`` the exact form of each cell's. Within a report, every table and figure of one
+  (protocol, task) uses the same kind.
 * Paired clean-vs-perturbed comparisons match episodes on (policy, episode seed); the family for
   Holm / Benjamini-Hochberg is all perturbed cells of one (protocol, task, method, mode).
 * Between-method comparisons: the family is all cells of one (protocol, task, mode, method pair).
@@ -34,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from m3l_eval.perturb import FactorError, cell_applies
+from m3l_eval.report.intervals import KINDS, POOLED, SEED, one_kind
 from m3l_eval.stats import (
     benjamini_hochberg_adjust,
     breaking_severity,
@@ -62,13 +65,13 @@ else:  # pragma: no cover
 
 CLEAN = "{}"
 MODE = "deterministic"
-# Fewer seeds: figures show the pooled Wilson interval, tables show both. The seed-mean t interval
-# does not under-cover with few seeds (simulated 95 % coverage 0.945-1.0 with 3 seeds at rates
-# 0.6-0.95, 10-50 episodes a seed; m3l_eval.stats.seeds), but with 2 its t_1 quantile (12.7) makes it
-# span most of [0, 1] (mean width 0.7-0.9 at rate 0.6). From 3 (width about 0.3 at rate 0.6 with 50
-# episodes a seed) it is wide but informative, and it is the interval about the training method, not
-# about these few policies, so it is the one to plot.
-BAND_MIN_SEEDS = 3
+# Figures draw the seed-level interval when every series in them has at least this many seeds, else
+# the pooled Wilson interval for all (m3l_eval.report.intervals). The seed-mean t interval does not
+# under-cover with few seeds (simulated 95 % coverage 0.945-1.0 with 3 seeds at rates 0.6-0.95, 10-50
+# episodes a seed; m3l_eval.stats.seeds); with 2 its t_1 quantile (12.7) makes it span most of [0, 1]
+# (mean width 0.7-0.9 at rate 0.6), which is what two training runs can say about a method: two seeds
+# that score 34/50 and 0/50 are not the 0.34 [0.25, 0.44] their pooled episodes give.
+BAND_MIN_SEEDS = 2
 CELL_KEYS = ["protocol", "task", "method", MODE, "cell"]
 METHOD_ORDER = ["m3l", "m3l-vision", "vision-mae", "touch-mae", "e2e", "qi2023", "privileged", "expert", "random"]
 
@@ -79,6 +82,11 @@ def method_sort_key(method: str):
 
 def sorted_methods(methods) -> list[str]:
     return sorted(set(methods), key=method_sort_key)
+
+
+def series_label(method: str, deterministic) -> str:
+    """A method as figures, tables and the console name it (sampled-action episodes are marked)."""
+    return method if bool(deterministic) else f"{method} (stochastic)"
 
 
 # ---- levels and conditions -----------------------------------------------------------------------
@@ -120,6 +128,22 @@ class AxisInfo:
     default: object = None  # the clean level
     numeric: bool = False  # levels map to a numeric severity
     unit: str = ""  # what the severity x is, for axis labels
+
+    def tick(self, level) -> str:
+        """A level as a short tick label: 0.05, heldout; a 'both' noise table as vision/tactile sigma."""
+        if self.factor == "gaussian_noise" and self.params.get("modality") == "both":
+            sig = noise_sigmas(level, "both")
+            if sig is not None:
+                return f"{sig['vision']:g}/{sig['tactile']:g}"
+        return level_text(level)
+
+    @property
+    def title(self) -> str:
+        """What the ticks of :meth:`tick` are, for a panel or axis title."""
+        if self.factor == "gaussian_noise":
+            modality = self.params.get("modality")
+            return "noise σ, vision / tactile" if modality == "both" else f"noise σ, {modality}"
+        return self.name if self.name == self.unit else f"{self.name} ({self.unit})"
 
     def severity(self, level) -> float | None:
         """Numeric severity of a level: sigma for noise (vision sigma for 'both'), else the number."""
@@ -189,9 +213,7 @@ def axes_from_protocol_text(text: str) -> dict[str, AxisInfo]:
 
 
 def _noise_unit(modality) -> str:
-    if modality == "both":
-        return "Gaussian noise sigma, vision (tactile sigma in the tick labels)"
-    return f"Gaussian noise sigma, {modality}"
+    return f"noise σ, {'vision/tactile' if modality == 'both' else modality}"
 
 
 def protocol_axes(runs: pd.DataFrame | None) -> dict[str, dict[str, AxisInfo]]:
@@ -262,20 +284,28 @@ def _per_seed_outcomes(group: pd.DataFrame) -> list[np.ndarray]:
     return [g["success"].to_numpy(dtype=bool) for _, g in group.groupby("policy_digest", sort=True)]
 
 
-def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int = BAND_MIN_SEEDS) -> pd.DataFrame:
-    """One row per (protocol, task, method, mode, cell).
+def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int = BAND_MIN_SEEDS,
+               by_policy: bool = False) -> pd.DataFrame:
+    """One row per (protocol, task, method, mode, cell), or per (..., cell, policy_digest) with
+    ``by_policy`` (the CI gate and a model card judge one checkpoint, not a method).
 
     Columns: pooled ``successes``/``episodes``/``rate`` with ``wilson_*``, ``cp_*`` (Clopper-Pearson),
     ``jeffreys_*`` bounds; ``seeds``, ``seed_mean``, ``seed_std``, ``seed_sem`` over per-seed rates and
     ``seed_low``/``seed_high`` with ``seed_interval`` naming them (:func:`m3l_eval.stats.seed_mean_interval`:
     Student t on the per-seed rates, or the pooled Wilson interval when every seed has the same rate;
-    NaN and '' with one seed); ``estimate``/``low``/``high``/``interval``: what figures and curve
-    summaries use: the seed mean with its interval when the cell has at least ``band_min_seeds``
-    seeds, else the pooled rate with its Wilson interval (valid only about these policies; the t
-    interval from 2 seeds is valid too, but nearly as wide as [0, 1]).
+    NaN and '' with one seed), ``seed_rates`` (JSON list, one rate per checkpoint); ``estimate``/
+    ``low``/``high``/``interval``/``interval_kind``: this cell's own choice, the seed mean with its
+    interval when it has at least ``band_min_seeds`` seeds, else the pooled rate with its Wilson
+    interval. :func:`analyse` and the figures then give every cell they show together one kind
+    (:mod:`m3l_eval.report.intervals`).
+
+    This is the one per-cell summary: the console table of a sweep, the report, the paper figures
+    and the model cards all read it. Seeds are checkpoints (``policy_digest``), and episodes of the
+    mean action and of sampled actions are never pooled.
     """
+    keys = CELL_KEYS + ["policy_digest"] * by_policy
     rows = []
-    for key, group in episodes.groupby(CELL_KEYS, sort=False):
+    for key, group in episodes.groupby(keys, sort=False):
         k, n = int(group["success"].sum()), len(group)
         wil = wilson_interval(k, n, level)
         cp = clopper_pearson_interval(k, n, level)
@@ -289,26 +319,27 @@ def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int 
             seed_low = seed_high = float("nan")
             seed_interval = ""
         if summary.n_seeds >= max(2, band_min_seeds):
-            estimate, low, high, interval = summary.mean, seed_low, seed_high, seed_interval
+            estimate, low, high, interval, kind = summary.mean, seed_low, seed_high, seed_interval, SEED
         else:
-            estimate, low, high, interval = k / n, wil.low, wil.high, "pooled episodes, Wilson"
+            estimate, low, high, interval, kind = k / n, wil.low, wil.high, KINDS[POOLED], POOLED
         first = group.iloc[0]
         rows.append({
-            **dict(zip(CELL_KEYS, key)), "factor": first["factor"], "level": first["level"],
-            "condition": condition_label(key[-1]),
+            **dict(zip(keys, key)), "factor": first["factor"], "level": first["level"],
+            "condition": condition_label(key[len(CELL_KEYS) - 1]),
             "episodes": n, "successes": k, "rate": k / n,
             "wilson_low": wil.low, "wilson_high": wil.high, "cp_low": cp.low, "cp_high": cp.high,
             "jeffreys_low": jef.low, "jeffreys_high": jef.high,
             "seeds": summary.n_seeds, "training_seeds": ",".join(str(s) for s in sorted(group["training_seed"].unique())),
             "seed_mean": summary.mean, "seed_std": summary.std, "seed_sem": summary.sem,
             "seed_low": seed_low, "seed_high": seed_high, "seed_interval": seed_interval,
-            "estimate": estimate, "low": low, "high": high, "interval": interval,
+            "seed_rates": json.dumps([round(float(s.mean()), 9) for s in per_seed]),
+            "estimate": estimate, "low": low, "high": high, "interval": interval, "interval_kind": kind,
             "mean_return": float(group["episode_return"].mean()), "mean_length": float(group["length"].mean()),
         })
-    columns = [*CELL_KEYS, "factor", "level", "condition", "episodes", "successes", "rate", "wilson_low", "wilson_high",
+    columns = [*keys, "factor", "level", "condition", "episodes", "successes", "rate", "wilson_low", "wilson_high",
                "cp_low", "cp_high", "jeffreys_low", "jeffreys_high", "seeds", "training_seeds", "seed_mean",
-               "seed_std", "seed_sem", "seed_low", "seed_high", "seed_interval", "estimate", "low", "high", "interval",
-               "mean_return", "mean_length"]
+               "seed_std", "seed_sem", "seed_low", "seed_high", "seed_interval", "seed_rates", "estimate", "low",
+               "high", "interval", "interval_kind", "mean_return", "mean_length"]
     table = pd.DataFrame(rows, columns=columns)
     return _sort_cells(table)
 
@@ -436,7 +467,9 @@ def method_table(episodes: pd.DataFrame, level: float = 0.95, alpha: float = 0.0
 # ---- robustness curves --------------------------------------------------------------------------------
 
 CURVE_POINT_COLUMNS = ["protocol", "task", "method", MODE, "axis", "side", "unit", "x", "distance", "variance",
-                       "tick", "variance_tick", "cell", "is_clean", "episodes", "seeds", "rate", "estimate", "low", "high", "interval"]
+                       "tick", "variance_tick", "cell", "is_clean", "episodes", "seeds", "rate", "estimate", "low", "high", "interval",
+                       "interval_kind", "wilson_low", "wilson_high", "seed_mean", "seed_low", "seed_high",
+                       "seed_interval"]
 
 
 def curve_points(cells: pd.DataFrame, axes: dict[str, dict[str, AxisInfo]]) -> pd.DataFrame:
@@ -492,13 +525,15 @@ def _curve_row(protocol, task, method, mode, info: AxisInfo, side, x, x_clean, l
             "unit": info.unit, "x": x, "distance": abs(x - x_clean), "variance": variance, "tick": tick,
             "variance_tick": variance_tick, "cell": get("cell"), "is_clean": get("cell") == CLEAN, "episodes": get("episodes"),
             "seeds": get("seeds"), "rate": get("rate"), "estimate": get("estimate"), "low": get("low"),
-            "high": get("high"), "interval": get("interval")}
+            "high": get("high"), "interval": get("interval"), "interval_kind": get("interval_kind"),
+            # Both kinds' numbers, so a figure drawing some of these curves can give them one kind of its own.
+            **{k: get(k) for k in ("wilson_low", "wilson_high", "seed_mean", "seed_low", "seed_high", "seed_interval")}}
 
 
 CURVE_SUMMARY_COLUMNS = ["protocol", "task", "method", MODE, "axis", "side", "unit", "levels", "clean_rate",
                          "clean_low", "clean_high", "rates", "normalized_auc", "auc_relative_to_clean",
                          "break_threshold", "breaking_severity", "breaking_variance", "worst_x", "worst_rate",
-                         "worst_low", "worst_high", "interval"]
+                         "worst_low", "worst_high", "interval", "interval_kind"]
 
 
 def curve_summary_table(points: pd.DataFrame, break_threshold: float = 0.5) -> pd.DataFrame:
@@ -533,42 +568,58 @@ def curve_summary_table(points: pd.DataFrame, break_threshold: float = 0.5) -> p
             "worst_x": float(x[worst.index]), "worst_rate": worst.rate, "worst_low": worst.low,
             # A curve whose cells differ in seed count mixes seed means and pooled rates: name every kind.
             "worst_high": worst.high, "interval": "; ".join(sorted(set(curve["interval"]))),
+            "interval_kind": "; ".join(sorted(set(curve["interval_kind"]))),
         })
     return pd.DataFrame(rows, columns=CURVE_SUMMARY_COLUMNS)
 
 
 # ---- heatmap and generalization data ------------------------------------------------------------------
 
+HEATMAP_COLUMNS = ["protocol", "task", "method", MODE, "series", "axis", "column", "tick", "title", "cell", "estimate",
+                   "low", "high", "interval", "interval_kind", "episodes", "seeds"]
+
+
 def heatmap_data(cells: pd.DataFrame, axes: dict[str, dict[str, AxisInfo]]) -> pd.DataFrame:
-    """Factor x level grid per (protocol, task, method, mode): row = axis ('clean' first), column = the
-    level's position in the protocol's level list; value = the cell's estimate."""
+    """The cells of a heatmap per (protocol, task): one panel (``axis``) per protocol axis, its rows the
+    series (method, mode), its columns 'clean' (column 0) then the axis's perturbed levels in the
+    protocol's order, each column named by ``tick`` (the level as its tick label says it). The clean
+    cell is in every panel. Cells of several axes (grid designs) make a panel of their own, one column
+    per cell in protocol order; cells whose axes the protocol text does not explain come last."""
     rows = []
-    for (protocol, task, method, mode), group in cells.groupby(["protocol", "task", "method", MODE], sort=False):
+    for (protocol, task), group in cells.groupby(["protocol", "task"], sort=False):
         info = axes.get(protocol, {})
-        for row in group.itertuples():
-            level = json.loads(row.level)
-            if row.cell == CLEAN:
-                axis, column = "clean", 0
-            elif row.factor in info and info[row.factor].levels:
-                levels = [json.dumps(v, sort_keys=True) for v in info[row.factor].levels]
-                key = json.dumps(level, sort_keys=True)
-                axis = row.factor
-                column = levels.index(key) if key in levels else len(levels)
-            else:
-                axis, column = row.factor, None
-            rows.append({"protocol": protocol, "task": task, "method": method, MODE: mode, "axis": axis,
-                         "column": column, "level": level_text(level) if row.cell != CLEAN else "clean",
-                         "cell": row.cell, "estimate": row.estimate, "low": row.low, "high": row.high,
-                         "episodes": row.episodes, "seeds": row.seeds})
-    frame = pd.DataFrame(rows, columns=["protocol", "task", "method", MODE, "axis", "column", "level", "cell",
-                                        "estimate", "low", "high", "episodes", "seeds"])
-    # Cells whose level is not in the protocol's list (or multi-axis cells) take the next free columns.
-    for _, group in frame.groupby(["protocol", "task", "method", MODE, "axis"], sort=False):
-        missing = group[group["column"].isna()]
-        start = int(group["column"].max()) + 1 if group["column"].notna().any() else 0
-        frame.loc[missing.index, "column"] = range(start, start + len(missing))
-    frame["column"] = frame["column"].astype(int) if not frame.empty else frame["column"]
-    return frame
+        panels: dict[str, dict[str, tuple[int, str]]] = {}  # panel -> cell -> (column, tick)
+        for axis, spec in info.items():
+            perturbed = [v for v in spec.levels if json.dumps(v, sort_keys=True) != json.dumps(spec.default, sort_keys=True)]
+            panels[axis] = {CLEAN: (0, "clean")}
+            for i, level in enumerate(perturbed, start=1):
+                panels[axis][json.dumps({axis: level}, sort_keys=True, separators=(",", ":"))] = (i, spec.tick(level))
+        others = [c for c in dict.fromkeys(group["cell"]) if c != CLEAN and not any(c in p for p in panels.values())]
+        for cell in sorted(others, key=lambda c: cell_order(info, c)):
+            levels = json.loads(cell)
+            panel = panels.setdefault("+".join(levels), {CLEAN: (0, "clean")})
+            ticks = [info[a].tick(v) if a in info else level_text(v) for a, v in levels.items()]
+            panel[cell] = (len(panel), "; ".join(ticks) if len(levels) > 1 else ticks[0])
+        by_cell = {}
+        for r in group.itertuples():
+            by_cell.setdefault(_canonical(r.cell), []).append(r)
+        for axis, members in panels.items():
+            if not any(_canonical(c) in by_cell for c in members if c != CLEAN):
+                continue  # an axis no series ran (all its cells left out)
+            title = info[axis].title if axis in info else axis
+            for cell, (column, tick) in members.items():
+                for r in by_cell.get(_canonical(cell), []):
+                    rows.append({"protocol": protocol, "task": task, "method": r.method, MODE: r.deterministic,
+                                 "series": series_label(r.method, r.deterministic), "axis": axis, "column": column,
+                                 "tick": tick, "title": title, "cell": r.cell, "estimate": r.estimate, "low": r.low,
+                                 "high": r.high, "interval": r.interval, "interval_kind": r.interval_kind,
+                                 "episodes": r.episodes, "seeds": r.seeds})
+    return pd.DataFrame(rows, columns=HEATMAP_COLUMNS)
+
+
+def _canonical(cell: str) -> str:
+    """A cell key in one spelling (the store's and the protocol's JSON may differ in spacing)."""
+    return json.dumps(json.loads(cell), sort_keys=True, separators=(",", ":"))
 
 
 def generalization_data(cells: pd.DataFrame, points: pd.DataFrame) -> pd.DataFrame:
@@ -581,8 +632,8 @@ def generalization_data(cells: pd.DataFrame, points: pd.DataFrame) -> pd.DataFra
                              for r in group.itertuples()]]
         if (categorical["cell"] != CLEAN).any():
             keep.append(categorical)
-    columns = ["protocol", "task", "method", MODE, "cell", "condition", "episodes", "seeds", "rate", "estimate",
-               "low", "high", "interval"]
+    columns = ["protocol", "task", "method", MODE, "cell", "condition", "episodes", "seeds", "seed_rates", "rate",
+               "estimate", "low", "high", "interval", "interval_kind"]
     if not keep:
         return pd.DataFrame(columns=columns)
     return pd.concat(keep)[columns].reset_index(drop=True)
@@ -604,6 +655,39 @@ class Analysis:
     level: float
     alpha: float
     break_threshold: float
+    band_min_seeds: int = BAND_MIN_SEEDS
+    reads: dict = field(default_factory=dict)  # (task, method) -> the observation keys its policies read
+
+    def why_absent(self, protocol: str, task: str, method: str, axes: list[str]) -> str:
+        """Why ``method`` has no cells of these ``axes`` of (protocol, task), for a caption."""
+        info = self.axes.get(protocol, {})
+        reads = self.reads.get((task, method))
+        if reads and axes and all(a in info for a in axes):
+            try:
+                acts = any(cell_applies([(info[a].factor, info[a].params, level)], reads)
+                           for a in axes for level in info[a].levels)
+            except FactorError:
+                acts = True
+            if not acts:
+                return (f"it reads only {' and '.join(reads)}, which {' and '.join(axes)} "
+                        f"{'does' if len(axes) == 1 else 'do'} not perturb")
+        return f"no episodes of {' and '.join(axes) or 'these cells'} in this store"
+
+
+def policy_reads(episodes: pd.DataFrame) -> dict[tuple[str, str], tuple[str, ...]]:
+    """(task, method) -> the observation keys its policies read, as each episode recorded them (the
+    union over the method's checkpoints; empty for the built-ins, which read the simulator)."""
+    out: dict[tuple[str, str], set] = {}
+    if episodes.empty or "realized" not in episodes:
+        return {}
+    for (task, method, _), group in episodes.groupby(["task", "method", "policy_digest"], sort=False):
+        try:
+            keys = json.loads(group["realized"].iloc[0]).get("policy_observes") or ()
+        except (TypeError, ValueError, AttributeError):
+            keys = ()
+        out.setdefault((task, method), set()).update(keys)
+    order = ("image", "tactile", "state")
+    return {k: tuple(sorted(v, key=lambda x: (order.index(x) if x in order else len(order), x))) for k, v in out.items()}
 
 
 def cell_order(axes: dict[str, AxisInfo], cell: str) -> tuple:
@@ -641,12 +725,17 @@ def analyse(episodes: pd.DataFrame, runs: pd.DataFrame | None = None, *, level: 
         raise ValueError("level and alpha must lie strictly between 0 and 1")
     axes = protocol_axes(runs)
     episodes, inapplicable = drop_inapplicable(episodes, axes)
-    cells = order_cells(cell_table(episodes, level, band_min_seeds), axes,
-                        ["protocol", "task", "method", MODE])
+    cells = cell_table(episodes, level, band_min_seeds)
+    # One interval kind for every table and figure of a (protocol, task): its curves, heatmap and bars
+    # compare its methods, so no method may get another kind than the others.
+    if not cells.empty:
+        cells = pd.concat([one_kind(group, band_min_seeds) for _, group in cells.groupby(["protocol", "task"], sort=False)])
+    cells = order_cells(cells, axes, ["protocol", "task", "method", MODE])
     points = curve_points(cells, axes)
     paired = order_cells(paired_table(episodes, level, alpha), axes, ["protocol", "task", "method", MODE])
     methods = order_cells(method_table(episodes, level, alpha), axes, ["protocol", "task", MODE, "method_a", "method_b"])
     return Analysis(
+        band_min_seeds=band_min_seeds, reads=policy_reads(episodes),
         cells=cells, paired=paired, methods=methods,
         points=points, curves=curve_summary_table(points, break_threshold), heatmap=heatmap_data(cells, axes),
         generalization=generalization_data(cells, points), axes=axes,

@@ -24,12 +24,15 @@ from typing import Callable
 import pandas as pd
 
 from m3l_eval.report import plots
-from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, Analysis, analyse, method_sort_key
+from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, Analysis, analyse, method_sort_key, sorted_methods
+from m3l_eval.report.folders import StoreRef, claim_folder, prune_earlier_files, store_record
+from m3l_eval.report.intervals import KINDS, NONE, interval_caption
 from m3l_eval.report.learning import shown_path
 from m3l_eval.report.render import (fmt_ci, fmt_num, fmt_p, fmt_prop, fmt_rate, html_page, html_table, latex_table,
                                     mark, markdown_table)
 
-MAX_EXAMPLE_CELLS = 18
+MAX_EXAMPLE_CELLS = 36
+PNG_DPI = 200  # 1,400 px across at page width
 
 
 @dataclass
@@ -81,17 +84,25 @@ class _Writer:
         self.result.files.append(path)
         return path
 
-    def figure(self, fig, name: str, data: pd.DataFrame, caption: str, section: str) -> None:
-        for ext in ("png", "pdf"):
-            path = self.out / self.figures_dir / f"{name}.{ext}"
-            # No creation date in the PDF: the same data redraws to the same bytes, so a committed
-            # report changes only where its numbers do.
-            fig.savefig(path, dpi=130 if ext == "png" else None, bbox_inches="tight",
-                        metadata={"CreationDate": None} if ext == "pdf" else None)
-            self.result.files.append(path)
+    def figure(self, fig, name: str, data: pd.DataFrame, caption: str, section: str, kind: str | None = None) -> None:
+        """Save ``fig`` as PNG and PDF with ``data`` as its CSV; the CSV always names the interval kind
+        the figure draws (its ``interval_kind`` column, or ``kind`` for data without one)."""
+        if "interval_kind" not in data:
+            data = data.assign(interval_kind=kind or NONE)
+        with plots.style():
+            for ext in ("png", "pdf"):
+                path = self.out / self.figures_dir / f"{name}.{ext}"
+                # No creation date in the PDF: the same data redraws to the same bytes, so a committed
+                # report changes only where its numbers do.
+                fig.savefig(path, dpi=PNG_DPI if ext == "png" else None, bbox_inches="tight", pad_inches=0.03,
+                            metadata={"CreationDate": None} if ext == "pdf" else None)
+                self.result.files.append(path)
         plots.plt.close(fig)
         self.csv(f"{self.figures_dir}/{name}.csv", data)
         self.result.figures.append(Figure(name, caption, section))
+
+    def relative_files(self) -> list[str]:
+        return sorted(str(p.relative_to(self.out)) for p in self.result.files)
 
     def skip(self, message: str) -> None:
         self.result.skipped.append(message)
@@ -102,6 +113,18 @@ class _Writer:
 
 def _label(method, deterministic) -> str:
     return plots.series_label(method, deterministic)
+
+
+def left_out_note(a: Analysis, protocol: str, task: str, drawn: dict[str, set], what: str = "panel") -> str:
+    """' Not drawn: ...' naming each method of (protocol, task) that a figure's panels leave out, and
+    why; ``drawn`` maps each panel's axes ('vision', 'colour+camera') to the methods it draws."""
+    present = set(a.cells.loc[(a.cells["protocol"] == protocol) & (a.cells["task"] == task), "method"])
+    notes = []
+    for panel, methods in drawn.items():
+        for method in sorted_methods(present - set(methods)):
+            reason = a.why_absent(protocol, task, method, [p for p in panel.split("+") if p])
+            notes.append(f"{method} in the {panel} {what} ({reason})")
+    return (" Not drawn: " + "; ".join(notes) + ".") if notes else ""
 
 
 def cells_display(cells: pd.DataFrame, level: float) -> pd.DataFrame:
@@ -117,8 +140,9 @@ def cells_display(cells: pd.DataFrame, level: float) -> pd.DataFrame:
         "seed mean ± sd": [f"{fmt_rate(m)} ± {fmt_rate(s)}" if k > 1 else "-"
                            for m, s, k in zip(cells["seed_mean"], cells["seed_std"], cells["seeds"])],
         # Cells whose seeds all have the same rate show the pooled Wilson interval (a t interval would have no width).
-        f"seed mean {pct}": [fmt_ci(lo, hi) + (" (Wilson)" if "Wilson" in how else "")
-                             for lo, hi, how in zip(cells["seed_low"], cells["seed_high"], cells["seed_interval"])],
+        f"seed mean {pct} (t over seeds)": [fmt_ci(lo, hi) + (" (Wilson)" if "Wilson" in how else "")
+                                            for lo, hi, how in zip(cells["seed_low"], cells["seed_high"],
+                                                                   cells["seed_interval"])],
     })
 
 
@@ -165,6 +189,7 @@ def curves_display(curves: pd.DataFrame) -> pd.DataFrame:
         "method": [_label(m, d) for m, d in zip(curves["method"], curves[MODE])],
         "axis": [f"{a}{' ' + s if s else ''}" for a, s in zip(curves["axis"], curves["side"])],
         "severity": curves["unit"],
+        "interval": [KINDS.get(k, k) for k in curves["interval_kind"]],
         "clean": [f"{fmt_rate(r)} {fmt_ci(lo, hi)}" for r, lo, hi in
                   zip(curves["clean_rate"], curves["clean_low"], curves["clean_high"])],
         "rate per level": curves["rates"],
@@ -195,29 +220,24 @@ def _latex_frame(frame: pd.DataFrame) -> pd.DataFrame:
 
 # ---- the report -----------------------------------------------------------------------------------
 
-def _claim_report_folder(out: Path) -> None:
-    """Mark the folder as a report's before anything else is written, so a write killed half-way leaves
-    a folder the same command may write again (the complete marker replaces this one at the end)."""
-    from m3l_eval.report.folders import REPORT_MARKER, is_report_folder
-
-    out.mkdir(parents=True, exist_ok=True)
-    if not is_report_folder(out):
-        marker = {"generated": None, "figures": [], "complete": False}
-        (out / REPORT_MARKER).write_text(json.dumps(marker, indent=2), encoding="utf-8")
-
-
 def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, policies: pd.DataFrame | None = None,
                  *, title: str = "m3l-eval report", source: str = "", level: float = 0.95, alpha: float = 0.05,
                  break_threshold: float = 0.5, noise_x: str = "sigma", examples: bool = True,
                  reconstructions: bool = True, curve_dirs=(".",),
-                 band_min_seeds: int = BAND_MIN_SEEDS, log: Callable[[str], None] = print) -> ReportResult:
-    """Write the report folder for ``episodes`` (a store's episodes frame, possibly filtered)."""
+                 band_min_seeds: int = BAND_MIN_SEEDS, store: StoreRef | None = None,
+                 extra_csv: dict[str, pd.DataFrame] | None = None,
+                 log: Callable[[str], None] = print) -> ReportResult:
+    """Write the report folder for ``episodes`` (a store's episodes frame, possibly filtered), drawn
+    from ``store`` (recorded in its report.json; see :mod:`m3l_eval.report.folders`); ``extra_csv``:
+    more tables to write at the folder's top (a sweep's success.csv)."""
     if episodes.empty:
         raise ValueError("no episodes to report on")
     if noise_x not in ("sigma", "variance"):
         raise ValueError(f"noise_x must be 'sigma' or 'variance', got {noise_x!r}")
     out = Path(out)
-    _claim_report_folder(out)
+    # Marked as a report's before anything is written, so a write killed half-way leaves a folder the
+    # same command may write again (the complete marker replaces this one at the end).
+    earlier = claim_folder(out, "report", store)
     writer = _Writer(out, log)
     a = analyse(episodes, runs, level=level, alpha=alpha, break_threshold=break_threshold,
                 band_min_seeds=band_min_seeds)
@@ -239,6 +259,8 @@ def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, 
         body.append(f"<p class='note'>{_h(note)}</p>")
     how = HOW_TO_READ.format(level=f"{level:.0%}", alpha=alpha, threshold=break_threshold,
                              seeds=max(2, band_min_seeds))
+    for name, frame in (extra_csv or {}).items():
+        writer.csv(name, frame)
     md += ["", how, ""]
     body.append("<details><summary>How to read this report</summary><pre>" + _h(how) + "</pre></details>")
 
@@ -271,7 +293,7 @@ def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, 
         figures_before = len(writer.result.figures)
         _section_figures(writer, a, section, stem, points, heat, gen, noise_x, level)
         if examples:
-            _examples_figure(writer, runs_by_protocol.get(protocol), protocol, task, cells, section, stem)
+            _examples_figures(writer, runs_by_protocol.get(protocol), protocol, task, cells, section, stem)
         md += _figure_markdown(writer.result.figures[figures_before:])
         body += _figure_html(out, writer.result.figures[figures_before:])
 
@@ -292,13 +314,15 @@ def write_report(out, episodes: pd.DataFrame, runs: pd.DataFrame | None = None, 
     body.append(f"<p>{_h(files)}</p>")
     writer.file("README.md", "\n".join(md))
     writer.file("index.html", html_page(title, body))
-    meta = {"title": title, "source": source, "generated": generated, "level": level, "alpha": alpha,
-            "break_threshold": break_threshold, "noise_x": noise_x, "episodes": int(len(episodes)),
-            "figures": [f.name for f in writer.result.figures], "skipped": writer.result.skipped,
-            "warnings": a.warnings, "complete": True}
+    meta = {"title": title, "source": source, "store": store_record(store), "generated": generated, "level": level,
+            "alpha": alpha, "break_threshold": break_threshold, "noise_x": noise_x, "band_min_seeds": band_min_seeds,
+            "episodes": int(len(episodes)), "figures": [f.name for f in writer.result.figures],
+            "skipped": writer.result.skipped, "warnings": a.warnings, "complete": True}
     writer.file("report.json", json.dumps(meta, indent=2))
-    meta["files"] = sorted(str(p.relative_to(out)) for p in writer.result.files)
+    meta["files"] = writer.relative_files()
     (out / "report.json").write_text(json.dumps(meta, indent=2), encoding="utf-8")
+    for name in prune_earlier_files(out, earlier, meta["files"]):
+        log(f"removed {name} (an earlier drawing's; this one does not make it)")
     return writer.result
 
 
@@ -310,9 +334,11 @@ HOW_TO_READ = """How to read this report:
   interval about the training method that counts between-seed variation. With 2-3 seeds it is valid but very
   wide. When every seed has the same rate it would have zero width, so the pooled episodes' Wilson interval is
   shown instead, marked "(Wilson)" (the cells CSV's seed_interval column says which).
-- Figures and curve summaries plot the seed mean with that interval when a cell has >= {seeds} seeds,
-  otherwise the pooled rate with its Wilson interval, an interval about these trained policies that ignores
-  between-seed variation (each figure's title names which).
+- Figures and curve summaries of one protocol and task use one interval kind for every method: the seed mean
+  with its t interval when every method there has >= {seeds} seeds, otherwise, for all of them, the pooled
+  rate with its Wilson interval, an interval about these trained policies that ignores between-seed variation.
+  Each figure's legend and caption name the kind, how seeds and episodes enter it, and why; its CSV's
+  interval_kind column says it too. Bars carry a dot per training seed.
 - paired: clean and perturbed episodes of the same policy on the same episode seed. drop = clean - perturbed,
   Newcombe's paired interval; exact McNemar test (two-sided). Holm (family-wise) and Benjamini-Hochberg (false
   discovery) adjustments across the perturbed cells of one protocol, task and method. * = Holm-adjusted
@@ -357,36 +383,50 @@ def _figure_html(out: Path, figures: list[Figure]) -> list[str]:
 
 def _section_figures(writer: _Writer, a: Analysis, section, stem, points, heat, gen, noise_x, level) -> None:
     protocol, task = section.split("/", 1)
+    min_seeds = a.band_min_seeds
     if not points.empty:
         noise = points[points["variance"].notna()]
         use_variance = noise_x == "variance" and len(noise) == len(points)
         x = "variance" if use_variance else "x"
-        fig = plots.plot_curves(points, x=x, title=f"{protocol} / {task}")
-        what = "noise variance (sigma^2)" if use_variance else (
-            "noise sigma in the units the policy sees" if not noise.empty else "the protocol's level")
+        fig = plots.plot_curves(points, x=x, level=level)
+        what = "noise variance σ² on a square-root scale (each level as far out as its σ)" if use_variance else (
+            "noise σ in the units the policy sees" if not noise.empty else "the protocol's level")
+        drawn = {axis: set(rows["method"]) for axis, rows in points.groupby("axis", sort=False)}
         writer.figure(fig, f"curves_{stem}", points,
-                      f"Success vs severity on {task} ({protocol}); x = {what}; one line per method; band = "
-                      f"{level:.0%} interval ({'; '.join(sorted(set(points['interval'])))})", section)
+                      f"Success vs severity on {task} ({protocol}); x = {what}; one line per method, the clean "
+                      f"cell at the left of each panel; {interval_caption(points, level, min_seeds, 'bands')}."
+                      + left_out_note(a, protocol, task, drawn), section)
     if not heat.empty:
-        fig = plots.plot_heatmap(heat, title=f"{protocol} / {task}: success per factor and level")
+        fig = plots.plot_heatmap(heat)
+        values = "seed means" if heat["interval_kind"].iloc[0] == "seed" else "pooled success rates"
+        drawn = {axis: set(rows.loc[rows["column"] > 0, "method"]) for axis, rows in heat.groupby("axis", sort=False)}
         writer.figure(fig, f"heatmap_{stem}", heat,
-                      f"Factor x level success rates on {task} ({protocol}); columns follow the protocol's level "
-                      f"order", section)
+                      f"Success per level on {task} ({protocol}): one panel per axis, rows the methods, columns "
+                      f"clean then the axis's levels in the protocol's order under their own tick labels; colour "
+                      f"and number = the cell's {values} (its interval in the data and in the cells table)."
+                      + left_out_note(a, protocol, task, drawn), section)
     if not gen.empty:
-        fig = plots.plot_generalization(gen, title=f"{protocol} / {task}")
+        fig = plots.plot_generalization(gen, level=level)
+        drawn: dict[str, set] = {}
+        for r in gen[gen["cell"] != CLEAN].itertuples():
+            for axis in json.loads(r.cell):
+                drawn.setdefault(axis, set()).add(r.method)
         writer.figure(fig, f"generalization_{stem}", gen,
-                      f"Generalization: success per condition and method on {task} ({protocol}); whiskers = "
-                      f"{level:.0%} interval", section)
+                      f"Generalization: success per condition and method on {task} ({protocol}); "
+                      f"{interval_caption(gen, level, min_seeds, 'whiskers')}."
+                      + left_out_note(a, protocol, task, drawn, "bars"), section)
 
 
-def _examples_figure(writer: _Writer, run, protocol, task, cells, section, stem) -> None:
+def _examples_figures(writer: _Writer, run, protocol, task, cells, section, stem) -> None:
+    """What the policy sees in each cell: grids of at most ~6 rows (one row per observation a group of
+    conditions perturbs), several figures when the protocol has more."""
     if run is None:
         writer.skip(f"example observations for {section}: the store has no run record with the protocol text")
         return
     keys = [CLEAN] + [c for c in dict.fromkeys(cells["cell"]) if c != CLEAN]
     if len(keys) > MAX_EXAMPLE_CELLS:
         writer.skip(f"example observations for {section}: {len(keys) - MAX_EXAMPLE_CELLS} of {len(keys)} cells left "
-                    f"out of the figure")
+                    f"out of the figures")
         keys = keys[:MAX_EXAMPLE_CELLS]
     try:
         from m3l_eval.report.examples import observation_examples
@@ -395,11 +435,17 @@ def _examples_figure(writer: _Writer, run, protocol, task, cells, section, stem)
     except Exception as err:  # rendering needs the task and a GL context; the tables do not
         writer.skip(f"example observations for {section}: {type(err).__name__}: {err}")
         return
-    fig = plots.plot_observation_examples(ex, title=f"{protocol} / {task}: what the policy sees in each cell")
-    writer.figure(fig, f"examples_{stem}", plots.observation_example_table(ex),
-                  f"Observations of {task} under each condition of {protocol} (first episode seed, after a few "
-                  f"expert steps): image, and each tactile sensor as shear arrows coloured by normal pressure "
-                  f"(policy units)", section)
+    parts = plots.split_example_rows(plots.example_rows(ex))
+    for i, rows in enumerate(parts, start=1):
+        shown = list(dict.fromkeys(e["cell"] for r in rows for e in r["panels"]))
+        name = f"examples_{stem}" + (f"_{i}" if len(parts) > 1 else "")
+        fig = plots.plot_observation_examples(rows)
+        writer.figure(fig, name, plots.observation_example_table([e for e in ex if e["cell"] in shown]),
+                      f"Observations of {task} under the conditions of {protocol}"
+                      + (f" (part {i} of {len(parts)})" if len(parts) > 1 else "")
+                      + ": first episode seed, after a few expert steps; each row is one observation (the image, or a "
+                        "touch sensor as shear arrows coloured by normal pressure, in policy units) under one axis's "
+                        "levels, the clean observation first", section)
 
 
 def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> None:
@@ -409,12 +455,20 @@ def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> No
     for note in missing:
         writer.skip(f"learning curve: {note}")
     for task, rows in curves.groupby("task", sort=True):
-        fig = plots.plot_learning_curves(rows, title=f"{task}: evaluation success during training")
+        fig = plots.plot_learning_curves(rows)
+        kind = plots.learning_band_kind(rows)
         writer.figure(fig, f"learning_curves_{slug(task)}", rows,
                       f"Learning curves on {task} from the checkpoints' curve CSVs; thin = one training seed, thick "
-                      f"= mean over seeds at shared steps; a single seed's band is its evaluation interval; runs "
-                      f"of one method with different hyper-parameters (named in the legend) are separate groups",
-                      "learning")
+                      f"= mean over seeds at shared steps; " + learning_band_text(kind)
+                      + "; runs of one method with different hyper-parameters (named in the legend) are separate "
+                        "groups", "learning", kind=kind)
+
+
+def learning_band_text(kind: str) -> str:
+    if kind == NONE:
+        return ("no bands: methods with several seeds show each seed as a thin line, so no method gets a "
+                "per-run interval the others lack")
+    return "band = 95 % Wilson interval on each evaluation's episodes (every group is one training seed)"
 
 
 def _reconstruction_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> None:
@@ -435,12 +489,13 @@ def _reconstruction_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs)
             writer.skip(f"MAE reconstructions for {task}/{method}: {type(err).__name__}: {err}")
             continue
         name = f"reconstruction_{slug(task, method)}_s{int(row['training_seed'])}"
-        fig = plots.plot_reconstructions(panels, title=f"{task} / {method} seed {int(row['training_seed'])}")
+        fig = plots.plot_reconstructions(panels)
         data = pd.DataFrame([{"modality": p["modality"], "examples": len(p["original"]),
                               "visible_token_fraction": p["visible_fraction"], "checkpoint": shown_path(path)} for p in panels])
         writer.figure(fig, name, data,
-                      f"MAE reconstructions ({method}, {task}): original, masked (masked tokens greyed/zeroed; the MAE "
-                      f"masks conv features, not pixels), reconstruction; the last stacked frame", "reconstructions")
+                      f"MAE reconstructions ({method}, {task}, seed {int(row['training_seed'])}): original, masked "
+                      f"(masked tokens greyed/zeroed; the MAE masks conv features, not pixels), reconstruction; the "
+                      f"last stacked frame", "reconstructions")
 
 
 def _find_file(source: str, base_dirs) -> Path | None:

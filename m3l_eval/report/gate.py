@@ -31,7 +31,7 @@ import struct
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Callable
@@ -195,8 +195,14 @@ def outcomes_by_cell(episodes: pd.DataFrame, digest_of_ref: dict[str, str]) -> d
 
 
 def counts_by_cell(episodes: pd.DataFrame, digest_of_ref: dict[str, str]) -> dict[tuple[str, str], tuple[int, int]]:
-    """(policy ref, cell) -> (successes, episodes) of the given episodes."""
-    return {key: _counts(value) for key, value in outcomes_by_cell(episodes, digest_of_ref).items()}
+    """(policy ref, cell) -> (successes, episodes), read from the per-cell summary every report reads
+    (:func:`m3l_eval.report.analysis.cell_table`, one row per checkpoint and cell)."""
+    from m3l_eval.report.analysis import cell_table
+
+    cells = cell_table(episodes[episodes["policy_digest"].isin(set(digest_of_ref.values()))], by_policy=True)
+    by_digest = {(r.policy_digest, r.cell): (int(r.successes), int(r.episodes)) for r in cells.itertuples()}
+    return {(ref, cell): counts for ref, digest in digest_of_ref.items()
+            for (d, cell), counts in by_digest.items() if d == digest}
 
 
 def _counts(value) -> tuple[int, int]:
@@ -238,10 +244,11 @@ def environment_notes(baseline: dict, now: dict | None = None) -> list[str]:
 
 def make_baseline(outcomes: dict, policies: list[dict], *, protocol_path: str, protocol_name: str,
                   protocol_digest: str, margin: float, alpha: float, command: str = "", with_power: bool = True,
-                  environment: dict | None = None) -> dict:
+                  environment: dict | None = None, counts: dict | None = None) -> dict:
     """A baseline dict from one run. ``outcomes`` maps (ref, cell) to that cell's episodes (the
     entries of :func:`outcomes_by_cell`: a version-2, paired baseline) or to (successes, trials)
-    (a version-1, unpaired one)."""
+    (a version-1, unpaired one); ``counts`` (:func:`counts_by_cell`), when given, are the cells'
+    successes and trials."""
     check_margin_alpha(margin, alpha)
     values = list(outcomes.values())
     paired = bool(values) and all(isinstance(v, list) for v in values)
@@ -250,7 +257,7 @@ def make_baseline(outcomes: dict, policies: list[dict], *, protocol_path: str, p
     task_of = {p["ref"]: p["task"] for p in policies}
     cells = []
     for (ref, cell), value in outcomes.items():
-        k, n = _counts(value)
+        k, n = counts[(ref, cell)] if counts else _counts(value)
         entry = {"policy": ref, "task": task_of.get(ref), "cell": cell, "condition": condition_label(cell),
                  "successes": k, "trials": n, "rate": k / n}
         if paired:
@@ -610,10 +617,11 @@ def check_cells_act(protocol, protocol_arg: str, obs_keys_of_ref: dict[str, tupl
 class GateRun:
     """The episodes of one gate run and the policies they came from."""
 
-    outcomes: dict  # (ref, cell) -> episodes (see outcomes_by_cell)
+    outcomes: dict  # (ref, cell) -> episodes (see outcomes_by_cell), for the pairing
     policies: list[dict]  # ref, task, method, training_seed, digest: as a baseline lists them
     digest_of_ref: dict
     seconds: float
+    counts: dict = field(default_factory=dict)  # (ref, cell) -> (successes, episodes) (see counts_by_cell)
 
 
 def _stderr(line: str) -> None:
@@ -679,7 +687,7 @@ def run_gate(protocol, refs: list[str], *, protocol_arg: str, store_path=None, w
     policies = [{"ref": ref, "task": p.task, "method": p.method, "training_seed": p.training_seed, "digest": p.digest}
                 for ref, p in zip(refs, plan.policies)]
     return GateRun(outcomes_by_cell(episodes, digest_of_ref), policies, digest_of_ref,
-                   time.perf_counter() - started)
+                   time.perf_counter() - started, counts_by_cell(episodes, digest_of_ref))
 
 
 def _close(store) -> None:

@@ -1,7 +1,11 @@
 """`m3l-eval figures`: the appendix figures of the M3L paper, each from the data it needs.
 
 A figure whose data is absent is skipped with a line saying what is missing; one drawn from part
-of its data (e.g. a comparison method without episodes) says what it lacks in its caption.
+of its data (e.g. a comparison method without episodes) says what it lacks in its caption, and a
+method the store holds that a figure leaves out is named in its caption with the reason. Every
+figure draws one interval kind for all its methods (:mod:`m3l_eval.report.intervals`), named in its
+legend and caption and in its CSV's ``interval_kind`` column. The folder's figures.json records the
+store the figures were drawn from (:mod:`m3l_eval.report.folders`).
 
 * Fig. 10: insertion learning curves, M3L vs the baselines (checkpoints' curve CSVs).
 * Fig. 11: learning curves, M3L vs touch-mae, insertion and door.
@@ -23,9 +27,11 @@ from typing import Callable
 import pandas as pd
 
 from m3l_eval.report import plots
-from m3l_eval.report.analysis import CLEAN, MODE, analyse
-from m3l_eval.report.build import _find_file, _Writer
-from m3l_eval.report.folders import PAPER_TITLE
+from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, analyse, sorted_methods
+from m3l_eval.report.build import _find_file, _Writer, learning_band_text
+from m3l_eval.report.folders import (PAPER_MARKER, PAPER_TITLE, StoreRef, claim_folder, prune_earlier_files,
+                                     store_record)
+from m3l_eval.report.intervals import interval_caption, one_kind
 from m3l_eval.report.learning import shown_path
 from m3l_eval.report.render import fmt_p, fmt_rate
 
@@ -52,31 +58,29 @@ def _runs_drawn(rows: pd.DataFrame) -> str:
         for (source, variant), steps in sorted(last.items())) + "."
 
 
-def _missing_methods(present, wanted) -> str:
+def _missing_methods(present, wanted, why: str = "no data") -> str:
     absent = [m for m in wanted if m not in set(present)]
-    return f" (no data for {', '.join(absent)})" if absent else ""
+    return f" Not drawn: {', '.join(absent)} ({why})." if absent else ""
 
 
-def _claim_paper_folder(out: Path) -> None:
-    """Mark the folder as paper figures' (their README's title line) before drawing, so a run killed
-    half-way leaves a folder the same command may draw into again; the full README replaces it."""
-    from m3l_eval.report.folders import is_paper_folder
-
-    out.mkdir(parents=True, exist_ok=True)
-    if not is_paper_folder(out):
-        (out / "README.md").write_text(f"{PAPER_TITLE}\n\n(being drawn)\n", encoding="utf-8")
+def _left_out(present, drawn, why: str) -> str:
+    """' Left out: ...' for the methods the store has for a figure's task that the figure does not draw."""
+    others = sorted_methods(set(present) - set(drawn))
+    return f" Left out: {', '.join(others)} ({why})." if others else ""
 
 
 def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, policies: pd.DataFrame | None, *,
                         curve_dirs=(".",), level: float = 0.95, alpha: float = 0.05, render: bool = True,
-                        command: str = "", log: Callable[[str], None] = print) -> PaperResult:
+                        band_min_seeds: int = BAND_MIN_SEEDS, store: StoreRef | None = None, command: str = "",
+                        log: Callable[[str], None] = print) -> PaperResult:
     out = Path(out)
-    _claim_paper_folder(out)
+    # Marked before drawing, so a run killed half-way leaves a folder the same command may draw into again.
+    earlier = claim_folder(out, "figures", store)
     writer = _Writer(out, log, figures=".")
     result = PaperResult(out)
     policies = policies if policies is not None else pd.DataFrame(columns=["policy_digest", "source", "task", "method",
                                                                              "training_seed"])
-    a = analyse(episodes, runs, level=level, alpha=alpha) if not episodes.empty else None
+    a = analyse(episodes, runs, level=level, alpha=alpha, band_min_seeds=band_min_seeds) if not episodes.empty else None
     from m3l_eval.report.learning import learning_curves
 
     curves, _ = learning_curves(policies, curve_dirs)
@@ -98,10 +102,17 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
                       f"least one baseline of {', '.join(FIG10_BASELINES)}; found "
                       f"{sorted(set(rows['method'])) or 'none'}")
     else:
+        present = set(rows["method"])
         rows = rows[rows["method"].isin(("m3l",) + FIG10_BASELINES)]
-        fig = plots.plot_learning_curves(rows, title="Fig. 10: tactile insertion, M3L vs baselines")
-        writer.figure(fig, "fig10_insertion_learning_curves", rows, "Fig. 10: insertion learning curves"
-                      + _missing_methods(rows["method"], FIG10_BASELINES) + "." + _runs_drawn(rows), "paper")
+        fig = plots.plot_learning_curves(rows)
+        kind = plots.learning_band_kind(rows)
+        writer.figure(fig, "fig10_insertion_learning_curves", rows,
+                      f"Fig. 10: {insertion} learning curves, M3L vs baselines; evaluation success (mean action) and, "
+                      f"dashed, the training episodes' (sampled); {learning_band_text(kind)}."
+                      + _missing_methods(rows["method"], FIG10_BASELINES, "no learning curves among the store's "
+                                                                          "checkpoints or --curves")
+                      + _left_out(present, rows["method"], "not a baseline of Fig. 10") + _runs_drawn(rows), "paper",
+                      kind=kind)
         made("fig10")
 
     # Fig. 11
@@ -112,9 +123,14 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
                       f"{sorted(set(zip(rows['task'], rows['method']))) or 'none'}")
     else:
         rows = rows[rows["task"].isin(tasks)]
-        fig = plots.plot_learning_curves(rows, title="Fig. 11: M3L vs touch-only MAE", panels="task")
+        fig = plots.plot_learning_curves(rows, panels="task")
+        kind = plots.learning_band_kind(rows, "task")
         writer.figure(fig, "fig11_m3l_vs_touch_learning_curves", rows,
-                      f"Fig. 11: learning curves, M3L vs touch-mae ({', '.join(tasks)})." + _runs_drawn(rows), "paper")
+                      f"Fig. 11: learning curves, M3L vs the touch-only MAE ({', '.join(tasks)}); "
+                      f"{learning_band_text(kind)}."
+                      + _left_out(set(curves.loc[curves["task"].isin(tasks), "method"]), {"m3l", "touch-mae"},
+                                  "Fig. 11 compares M3L with touch-mae")
+                      + _runs_drawn(rows), "paper", kind=kind)
         made("fig11")
 
     # Fig. 12
@@ -132,12 +148,20 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     lines = [PAPER_TITLE, ""]
     if command:
         lines += ["Made with:", "", f"    {command}", ""]
-    lines += ["Each figure is saved as PNG and PDF with the CSV of the numbers it draws.", ""]
+    lines += ["Each figure is saved as PNG and PDF, laid out at a paper's column (3.3 in) or page (7 in) width, with "
+              "the CSV of the numbers it draws (its interval_kind column names the interval). Intervals are at "
+              f"{level:.0%}; a figure gives every method the same kind of interval, said in its caption.", ""]
     for f in writer.result.figures:
         lines += [f"## {f.name}", "", f"![{f.name}]({f.name}.png)", "", f.caption, ""]
     if result.skipped:
         lines += ["## Not made (data missing)", ""] + [f"- {s}" for s in result.skipped] + [""]
-    (out / "README.md").write_text("\n".join(lines), encoding="utf-8")
+    writer.file("README.md", "\n".join(lines))
+    files = writer.relative_files() + [PAPER_MARKER]
+    marker = {"kind": "paper figures", "figures": result.made, "complete": True,
+              "store": store_record(store), "files": sorted(set(files))}
+    (out / PAPER_MARKER).write_text(json.dumps(marker, indent=2), encoding="utf-8")
+    for name in prune_earlier_files(out, earlier, marker["files"]):
+        log(f"removed {name} (an earlier drawing's; this one does not make it)")
     return result
 
 
@@ -184,17 +208,28 @@ def _fig12(writer, a, runs, render, made, skip):
                       f"{found or 'none'}")
         return
     for protocol, task, points in panels:
-        _fig12_task(writer, protocol, task, points, runs, render, made, skip)
+        _fig12_task(writer, a, protocol, task, points, runs, render, made, skip)
 
 
-def _fig12_task(writer, protocol, task, points, runs, render, made, skip):
+FIG12_METHODS = ("m3l", "e2e")
+
+
+def _fig12_task(writer, a, protocol, task, points, runs, render, made, skip):
     """Fig. 12a (success vs noise variance) and 12b/c (the noisy observations) of one task."""
-    points = points[points["method"].isin(("m3l", "e2e"))]
-    fig = plots.plot_curves(points, x="variance", title=f"Fig. 12a: {task}, noise robustness")
+    present = set(points["method"])
+    points = one_kind(points[points["method"].isin(FIG12_METHODS)], a.band_min_seeds)
+    fig = plots.plot_curves(points, x="variance", level=a.level)
+    drawn = {axis: set(rows["method"]) for axis, rows in points.groupby("axis", sort=False)}
+    gaps = [f"{m} in the {axis} panel ({a.why_absent(protocol, task, m, [axis])})"
+            for axis, methods in drawn.items() for m in sorted_methods(set(points["method"]) - methods)]
     writer.figure(fig, f"fig12a_noise_{task}", points,
-                  f"Fig. 12a: success vs Gaussian noise variance (sigma^2, policy units) on {task}, protocol "
-                  f"{protocol}; bands = interval of each cell" + _missing_methods(points["method"], ("m3l", "e2e")),
-                  "paper")
+                  f"Fig. 12a: success vs Gaussian noise variance σ² (policy units; image σ nominal, before clipping) "
+                  f"on {task}, protocol {protocol}, M3L vs end-to-end; square-root variance axis, so each level sits "
+                  f"as far out as its σ; {interval_caption(points, a.level, a.band_min_seeds, 'bands')}."
+                  + _missing_methods(points["method"], FIG12_METHODS, "no noise episodes in this store")
+                  + (f" Not drawn: {'; '.join(gaps)}." if gaps else "")
+                  + _left_out(present, FIG12_METHODS, f"Fig. 12 compares M3L with end-to-end; every method's curves "
+                                                      f"are in the report of protocol {protocol}"), "paper")
     made("fig12a")
     if not render:
         skip("fig12b/c", "rendering disabled (--no-render)")
@@ -206,15 +241,21 @@ def _fig12_task(writer, protocol, task, points, runs, render, made, skip):
     try:
         from m3l_eval.report.examples import observation_examples
 
-        cells = [CLEAN] + [c for c in points.sort_values(["axis", "x"])["cell"].drop_duplicates() if c != CLEAN]
+        cells = [CLEAN] + [c for c in points["cell"].drop_duplicates() if c != CLEAN]
         examples = observation_examples(run.iloc[-1]["protocol_text"], protocol, task, cells)
-        labels = {r.cell: f"{r.axis}: sigma {r.tick}, variance {r.variance:.3g}" for r in points.itertuples()}
+        ticks = {r.cell: f"σ² {r.variance_tick}" for r in points.itertuples()}
         for e in examples:
-            e["label"] = "clean" if e["cell"] == CLEAN else labels.get(e["cell"], e["label"])
-        fig = plots.plot_observation_examples(examples, title=f"Fig. 12b/c: {task} under increasing noise")
-        writer.figure(fig, f"fig12bc_noise_examples_{task}", plots.observation_example_table(examples),
-                      "Fig. 12b/c: noisy images and tactile readings (shear arrows coloured by pressure) at the sweep's "
-                      "levels (labels give sigma; variance = sigma^2)", "paper")
+            e["tick"] = "clean" if e["cell"] == CLEAN else ticks.get(e["cell"], e["tick"])
+        parts = plots.split_example_rows(plots.example_rows(examples))
+        for i, rows in enumerate(parts, start=1):
+            shown = list(dict.fromkeys(e["cell"] for r in rows for e in r["panels"]))
+            name = f"fig12bc_noise_examples_{task}" + (f"_{i}" if len(parts) > 1 else "")
+            fig = plots.plot_observation_examples(rows)
+            writer.figure(fig, name, plots.observation_example_table([e for e in examples if e["cell"] in shown]),
+                          f"Fig. 12b/c: what the policy sees on {task} at the sweep's noise levels (σ² per panel; "
+                          f"a 'both' level gives vision/tactile): each row is one observation under one axis's "
+                          f"levels, the clean one first; touch as shear arrows coloured by normal pressure"
+                          + (f" (part {i} of {len(parts)})" if len(parts) > 1 else ""), "paper")
         made("fig12b/c")
     except Exception as err:  # rendering needs the task and a GL context
         skip("fig12b/c", f"could not render: {type(err).__name__}: {err}")
@@ -240,13 +281,14 @@ def _fig13(writer, policies, curve_dirs, render, made, skip):
         except Exception as err:
             skip("fig13", f"{row.source}: {type(err).__name__}: {err}")
             return
-        fig = plots.plot_reconstructions(panels, title=f"Fig. 13: MAE reconstructions, {meta['task']} (m3l seed "
-                                                       f"{meta['training_seed']})")
+        fig = plots.plot_reconstructions(panels)
         data = pd.DataFrame([{"modality": p["modality"], "visible_token_fraction": p["visible_fraction"],
                               "checkpoint": shown_path(path)} for p in panels])
         writer.figure(fig, "fig13_reconstructions", data,
-                      "Fig. 13: original, masked (conv-feature tokens masked; the masked patches greyed / zeroed) and "
-                      "reconstructed image and touch", "paper")
+                      f"Fig. 13: MAE reconstructions of {meta['task']} (m3l, training seed {meta['training_seed']}, "
+                      f"{shown_path(path)}): original, masked (conv-feature tokens masked; the masked patches greyed / "
+                      f"zeroed) and reconstructed image and touch, the last stacked frame; touch as shear arrows "
+                      f"coloured by normal pressure", "paper")
         made("fig13")
         return
     skip("fig13", f"no m3l checkpoint file found ({', '.join(candidates['source'].astype(str))})")
@@ -256,7 +298,8 @@ def _fig15(writer, a, made, skip):
     if a is None:
         skip("fig15", "the store has no episodes")
         return
-    cells = a.cells[a.cells["task"].isin(("hand_egg", "hand_pen")) & a.cells["method"].isin(FIG15_METHODS)]
+    hand = a.cells[a.cells["task"].isin(("hand_egg", "hand_pen"))]
+    cells = hand[hand["method"].isin(FIG15_METHODS)]
     rows = []
     for r in cells.itertuples():
         axes = a.axes.get(r.protocol, {})
@@ -267,25 +310,35 @@ def _fig15(writer, a, made, skip):
             row_name = "generalization"
         else:
             continue
-        rows.append({"panel_row": row_name, "panel_col": {"hand_egg": "egg", "hand_pen": "pen"}[r.task],
-                     "protocol": r.protocol, "task": r.task, "method": r.method, MODE: r.deterministic,
-                     "cell": r.cell, "condition": r.condition, "episodes": r.episodes, "seeds": r.seeds,
-                     "estimate": r.estimate, "low": r.low, "high": r.high, "interval": r.interval})
-    data = pd.DataFrame(rows)
-    if data.empty or "m3l" not in set(data["method"]) or not (data["panel_row"] == "generalization").any():
+        rows.append(r.Index)
+    data = cells.loc[rows]
+    if data.empty or "m3l" not in set(data["method"]) or (data["cell"] == CLEAN).all():
         skip("fig15", "needs hand_egg / hand_pen episodes of m3l (and m3l-vision, vision-mae) in a clean cell and in "
                       "camera-pose or colour cells (`m3l-eval camera-pose`, `m3l-eval pen-colour`)")
         return
+    data = one_kind(data, a.band_min_seeds)
+    data = data.assign(panel_row=["in-domain" if c == CLEAN else "generalization" for c in data["cell"]],
+                       panel_col=data["task"].map({"hand_egg": "egg", "hand_pen": "pen"}))
+    data = data[["panel_row", "panel_col", "protocol", "task", "method", MODE, "cell", "condition", "episodes", "seeds",
+                 "seed_rates", "estimate", "low", "high", "interval", "interval_kind"]]
     cols = [c for c in ("egg", "pen") if c in set(data["panel_col"])]
-    fig = plots.plot_bar_panels(data, ["in-domain", "generalization"], cols,
-                                title="Fig. 15: in-domain (top) and generalization (bottom)")
+    fig = plots.plot_bar_panels(data, ["in-domain", "generalization"], cols, level=a.level)
+    absent_tasks = [name for task, name in (("hand_egg", "egg"), ("hand_pen", "pen")) if name not in cols]
     writer.figure(fig, "fig15_egg_pen", data,
-                  "Fig. 15: success in the training condition (top) and each held-out camera pose / pen colour "
-                  "(bottom); whiskers = interval" + _missing_methods(data["method"], FIG15_METHODS), "paper")
+                  "Fig. 15: success in the training condition (top) and each held-out camera pose / object colour "
+                  f"(bottom); {interval_caption(data, a.level, a.band_min_seeds, 'whiskers')}."
+                  + _missing_methods(data["method"], FIG15_METHODS, "no hand episodes in this store")
+                  + (f" No {' or '.join(absent_tasks)} panels: no episodes of "
+                     f"{' or '.join('hand_' + t for t in absent_tasks)} in this store." if absent_tasks else "")
+                  + _left_out(hand["method"], FIG15_METHODS, "Fig. 15 compares m3l, m3l-vision and vision-mae"),
+                  "paper")
     made("fig15")
 
 
 def _constant_vision(writer, a, made, skip):
+    """The constant-vision check, one figure per (protocol, task) that has constant-vision cells, so each
+    draws the interval its own seeds allow (one-seed door policies beside three-seed pen ones would
+    force the pooled interval on both)."""
     if a is None:
         skip("constant_vision", "the store has no episodes")
         return
@@ -302,19 +355,31 @@ def _constant_vision(writer, a, made, skip):
         skip("constant_vision", "needs m3l episodes with a constant_vision cell (`m3l-eval constant-vision` or "
                                 "`m3l-eval pen-colour`)")
         return
-    keys = set(zip(has_cv["protocol"], has_cv["task"]))
-    cells = cells[[(p, t) in keys for p, t in zip(cells["protocol"], cells["task"])]]
-    data = cells.assign(panel_row="constant vision", panel_col=cells["task"] + " (" + cells["protocol"] + ")")
-    cols = list(dict.fromkeys(data["panel_col"]))
-    fig = plots.plot_bar_panels(data, ["constant vision"], cols, title="Constant-vision check: clean vs a constant image")
-    in_keys = pd.Series([(p, t) in keys for p, t in zip(a.paired["protocol"], a.paired["task"])], index=a.paired.index,
-                        dtype=bool)
-    paired = a.paired[a.paired["cell"].isin(has_cv["cell"]) & in_keys]
+    for protocol, task in sorted(set(zip(has_cv["protocol"], has_cv["task"])), key=lambda k: _insertion_first(k[1])):
+        _constant_vision_task(writer, a, protocol, task, cells[(cells["protocol"] == protocol) & (cells["task"] == task)])
+    made("constant_vision")
+
+
+def _constant_vision_task(writer, a, protocol, task, cells):
+    cv_cells = cells[cells["cell"] != CLEAN]
+    ran = set(cv_cells["method"])
+    cv_axes = [k for k, v in a.axes.get(protocol, {}).items() if v.factor == "constant_vision"]
+    # Methods of this task the store holds without constant-vision cells (e.g. touch-only on the door).
+    gaps = sorted_methods(set(a.cells.loc[a.cells["task"] == task, "method"]) - ran)
+    data = one_kind(cells[cells["method"].isin(ran)], a.band_min_seeds)
+    data = data.assign(panel_row="constant vision", panel_col=f"{task} ({protocol})")
+    fig = plots.plot_bar_panels(data, ["constant vision"], [f"{task} ({protocol})"], level=a.level)
+    paired = a.paired[(a.paired["protocol"] == protocol) & (a.paired["task"] == task)
+                      & a.paired["cell"].isin(cv_cells["cell"])]
     table = paired[["protocol", "task", "method", "condition", "clean_rate", "perturbed_rate", "drop", "drop_low",
                     "drop_high", "mcnemar_p", "mcnemar_p_holm"]]
-    writer.figure(fig, "constant_vision_check", data, "Constant vision: success with the policy's image held constant "
-                  "vs clean. Paired drops: " + "; ".join(
-                      f"{r.task}/{r.method} {r.condition}: {fmt_rate(r.drop)} [{fmt_rate(r.drop_low)}, "
+    not_drawn = "; ".join(f"{m} ({a.why_absent(protocol, task, m, cv_axes)})" for m in gaps)
+    name = f"constant_vision_check_{task}"
+    writer.figure(fig, name, data, f"Constant vision on {task} ({protocol}): success with the policy's image held "
+                  f"constant vs clean; {interval_caption(data, a.level, a.band_min_seeds, 'whiskers')}."
+                  + (f" Not drawn: {not_drawn}." if not_drawn else "")
+                  + " Paired drops (clean - constant, over each policy's same episode seeds; Newcombe's paired "
+                  f"{a.level:.0%} interval, exact McNemar, Holm over each method's cells): " + "; ".join(
+                      f"{r.method} {r.condition}: {fmt_rate(r.drop)} [{fmt_rate(r.drop_low)}, "
                       f"{fmt_rate(r.drop_high)}], Holm p {fmt_p(r.mcnemar_p_holm)}" for r in table.itertuples()), "paper")
-    writer.csv("constant_vision_check_paired.csv", table)
-    made("constant_vision")
+    writer.csv(f"{name}_paired.csv", table.assign(interval_kind="paired episodes, Newcombe"))

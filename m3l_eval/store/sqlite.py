@@ -419,6 +419,19 @@ class ResultsStore:
         return frame
 
     @_faults("read")
+    def identity(self) -> str | None:
+        """What names this store in the folders drawn from it: a digest of its first run, which is written
+        once and never changed, so a copied or moved store keeps it and two stores differ (their first
+        runs differ in start time, command and provenance). None before the first run."""
+        import hashlib
+
+        row = self.db.execute("SELECT run_id, started_at, protocol, protocol_digest, provenance FROM runs "
+                              "ORDER BY run_id LIMIT 1").fetchone()
+        if row is None:
+            return None
+        return hashlib.sha256(json.dumps([str(v) for v in row]).encode("utf-8")).hexdigest()[:16]
+
+    @_faults("read")
     def runs(self):
         import pandas as pd
 

@@ -16,10 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from m3l_eval.evaluate.episodes import run_episodes
-from m3l_eval.evaluate.loading import load_policy
 from m3l_eval.evaluate.protocol import parse_protocol
-from m3l_eval.stats import wilson_interval
 from m3l_eval.train.checkpoint import file_digest, read_metadata
 from m3l_eval.train.run_files import STATE, SUFFIX, paths_for
 
@@ -53,26 +50,35 @@ def card_path_for(checkpoint: Path) -> Path:
 def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, deterministic: bool = True,
                        random_high: float | None = None) -> CardResult:
     """In-domain success on the card's seeds; the random policy runs on the same seeds unless its
-    upper bound is given (a second pass of the same policy, sampling)."""
-    from m3l_eval.train.policy import load_checkpoint_policy
+    upper bound is given (a second pass of the same policy, sampling). The episodes take the path of
+    every sweep (protocol -> cells -> episodes -> a results store, here a temporary one) and the
+    numbers are read from the per-cell summary every report reads."""
+    import tempfile
 
-    policy = load_checkpoint_policy(Path(checkpoint))  # CheckpointError for a file that is not an intact one
-    meta = read_metadata(checkpoint)
+    from m3l_eval.evaluate import PolicyLoadError, ProtocolError
+    from m3l_eval.evaluate.sweep import run_sweep
+    from m3l_eval.report.analysis import cell_table
+    from m3l_eval.store import ResultsStore
+    from m3l_eval.train.checkpoint import CheckpointError
+
+    meta = read_metadata(checkpoint)  # CheckpointError for a file that is not an intact checkpoint
     protocol = parse_protocol({"name": "model-card", "task": meta["task"], "episodes": episodes,
                                "first_seed": CARD_FIRST_SEED})
-    random = load_policy(f"random:{meta['task']}") if random_high is None else None
-    results = {"policy": [], "random": []}
-    for start in range(0, episodes, batch):
-        seeds = protocol.seeds[start: start + batch]
-        results["policy"] += run_episodes(policy, meta["task"], protocol, protocol.cells[0], seeds, deterministic)
-        if random_high is None:
-            results["random"] += run_episodes(random, meta["task"], protocol, protocol.cells[0], seeds)
-    wins = sum(r.success for r in results["policy"])
-    ci = wilson_interval(wins, episodes)
+    refs = [str(checkpoint)] + (["random"] if random_high is None else [])
+    with tempfile.TemporaryDirectory(prefix="m3l-card-") as tmp, ResultsStore(Path(tmp) / "card.sqlite") as store:
+        try:
+            plan, _ = run_sweep(protocol, refs, store, deterministic=deterministic, batch_size=batch,
+                                log=lambda line: None)
+        except (PolicyLoadError, ProtocolError) as err:  # the checkpoint's weights do not load or fit its task
+            raise CheckpointError(str(err)) from None
+        episodes_frame = store.episodes(protocol.name)
+    digest = plan.policies[0].digest
+    cells = cell_table(episodes_frame, by_policy=True).set_index("policy_digest")
+    mine = cells.loc[digest]
     if random_high is None:
-        random_high = wilson_interval(sum(r.success for r in results["random"]), episodes).high
-    return CardResult(wins, episodes, ci.low, ci.high, random_high,
-                      float(np.mean([r.episode_return for r in results["policy"]])))
+        random_high = float(cells.loc[plan.policies[1].digest, "wilson_high"])
+    return CardResult(int(mine["successes"]), int(mine["episodes"]), float(mine["wilson_low"]),
+                      float(mine["wilson_high"]), random_high, float(mine["mean_return"]))
 
 
 def _plot_curve(curve: Path, out: Path, title: str, selected_step: int | None = None) -> bool:

@@ -103,21 +103,33 @@ def test_cells_whose_seeds_all_agree_show_the_pooled_wilson_interval(tmp_path):
     # The report's table marks it.
     from m3l_eval.report.build import cells_display
 
-    shown = cells_display(cells, 0.95)["seed mean 95%"]
+    shown = cells_display(cells, 0.95)["seed mean 95% (t over seeds)"]
     assert [text.endswith("(Wilson)") for text in shown] == ["Wilson" in how for how in cells["seed_interval"]]
     assert shown[cells["cell"] == "{}"].iloc[0].endswith("(Wilson)")
 
 
 def test_figures_use_the_seed_interval_from_band_min_seeds(store_frames):
     episodes, _, _ = store_frames
-    assert BAND_MIN_SEEDS == 3
+    assert BAND_MIN_SEEDS == 2
     cells = cell_table(episodes)  # 4 and 3 seeds: the default plots the seed mean with its t interval
     assert np.allclose(cells["estimate"], cells["seed_mean"]) and np.allclose(cells["low"], cells["seed_low"])
-    assert set(cells["interval"]) == {"seed mean, Student t"}
+    assert set(cells["interval"]) == {"seed mean, Student t"} and set(cells["interval_kind"]) == {"seed"}
     cells = cell_table(episodes, band_min_seeds=4)
     e2e = cells[cells["method"] == "e2e"]
     assert set(e2e["interval"]) == {"pooled episodes, Wilson"} and np.allclose(e2e["high"], e2e["wilson_high"])
     assert e2e["seed_low"].notna().all()  # the table still shows the seed interval beside it
+
+
+def test_one_protocol_and_task_gets_one_interval_kind_for_every_method(store_frames):
+    """m3l has 4 seeds, e2e 3: from 4 seeds on, e2e cannot have the seed interval, so neither has."""
+    episodes, runs, _ = store_frames
+    for min_seeds, kind in ((2, "seed"), (4, "pooled")):
+        a = analyse(episodes, runs, band_min_seeds=min_seeds)
+        for frame in (a.cells, a.points, a.heatmap, a.generalization):
+            assert set(frame["interval_kind"]) == {kind}, (min_seeds, frame.columns)
+        if kind == "pooled":
+            assert np.allclose(a.cells["estimate"], a.cells["rate"]) and np.allclose(a.cells["low"], a.cells["wilson_low"])
+        assert set(a.curves["interval_kind"]) == {kind}
 
 
 def test_curve_summary_names_every_interval_on_the_curve(store_frames):

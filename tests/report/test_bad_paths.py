@@ -52,7 +52,8 @@ def test_report_and_figures_refuse_a_folder_of_foreign_files_and_leave_it_as_it_
     assert main(["report", "--store", str(sim_store), "--out", str(project), *REPORT]) == 2
     _one_line_error(capsys, "holds files m3l-eval did not write there (no report.json")
     assert main(["figures", "--store", str(sim_store), "--out", str(project), "--no-render"]) == 2
-    _one_line_error(capsys, "holds files m3l-eval did not write there (no README.md of earlier paper figures")
+    _one_line_error(capsys, "holds files m3l-eval did not write there (no figures.json or README.md of earlier paper "
+                            "figures")
     assert _tree(project) == before
 
 
@@ -77,6 +78,53 @@ def test_a_report_or_figures_folder_this_tool_wrote_is_written_again(sim_store, 
         assert main(["report", "--store", str(sim_store), "--out", str(out), *REPORT]) == 0
         assert main(["figures", "--store", str(sim_store), "--out", str(paper), "--no-render"]) == 0
     assert main(["report", "--store", str(sim_store), "--out", str(tmp_path / "empty"), *REPORT]) == 0
+
+
+def test_a_folder_drawn_from_one_store_is_refused_to_another_and_left_as_it_was(sim_store, tmp_path, capsys):
+    other = tmp_path / "other.sqlite"
+    fill_store(other, RATES, episodes=4, rng=2)
+    out, paper = tmp_path / "r", tmp_path / "paper"
+    assert main(["report", "--store", str(sim_store), "--out", str(out), *REPORT]) == 0
+    assert main(["figures", "--store", str(sim_store), "--out", str(paper), "--no-render"]) == 0
+    assert json.loads((paper / "figures.json").read_text())["store"]["path"] == str(sim_store)
+    before = (_tree(out), _tree(paper))
+    assert main(["report", "--store", str(other), "--out", str(out), *REPORT]) == 2
+    _one_line_error(capsys, f"holds report drawn from another store ({sim_store}), not {other}")
+    assert main(["figures", "--store", str(other), "--out", str(paper), "--no-render"]) == 2
+    _one_line_error(capsys, f"holds paper figures drawn from another store ({sim_store}), not {other}")
+    protocol = tmp_path / "p.toml"
+    protocol.write_text('name = "x"\ntask = "insertion"\nepisodes = 1\n')
+    assert main(["run", str(protocol), "--policy", "expert", "--workers", "1", "--quiet", "--store", str(other),
+                 "--out", str(out)]) == 2  # a sweep's report too, before the sweep runs
+    _one_line_error(capsys, "drawn from another store")
+    assert (_tree(out), _tree(paper)) == before
+    # The same store under another path (a copy) is the same store: its identity is its first run's.
+    copy = tmp_path / "moved.sqlite"
+    shutil.copy(sim_store, copy)
+    assert main(["report", "--store", str(copy), "--out", str(out), *REPORT]) == 0
+
+
+def test_a_redraw_removes_what_the_earlier_drawing_made_and_this_one_does_not(sim_store, tmp_path):
+    out = tmp_path / "r"
+    assert main(["report", "--store", str(sim_store), "--out", str(out), *REPORT]) == 0
+    stale = out / "figures" / "heatmap_gone_insertion.png"
+    stale.write_bytes(b"an earlier drawing's figure")
+    mine = out / "notes.txt"
+    mine.write_text("kept: no drawing wrote it")
+    meta = json.loads((out / "report.json").read_text())
+    meta["files"].append("figures/heatmap_gone_insertion.png")
+    (out / "report.json").write_text(json.dumps(meta))
+    assert main(["report", "--store", str(sim_store), "--out", str(out), *REPORT]) == 0
+    assert not stale.exists() and mine.read_text() == "kept: no drawing wrote it"
+
+
+def test_the_figures_default_output_is_not_a_committed_folder():
+    from m3l_eval.cli import build_parser
+
+    default = build_parser().parse_args(["figures", "--store", "s.sqlite"]).out
+    assert not Path(default).parts[0] == "reports"
+    tracked = subprocess.run(["git", "ls-files", default], cwd=REPO, capture_output=True, text=True).stdout
+    assert tracked == ""
 
 
 @pytest.mark.parametrize("folder, kind", [("paper", "figures"), ("door", "report"), ("insertion", "report")])

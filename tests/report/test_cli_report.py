@@ -210,14 +210,43 @@ def test_update_refuses_a_cell_whose_factor_cannot_act_on_its_policy(tmp_path, c
 def test_sweep_with_out_writes_the_report(tmp_path, capsys):
     protocol = tmp_path / "mini.toml"
     protocol.write_text('name = "mini"\ntask = "insertion"\nepisodes = 2\nfirst_seed = 7\n\n'
-                        '[axes.vision]\nfactor = "gaussian_noise"\nmodality = "vision"\nlevels = [0.3]\n')
-    out = tmp_path / "report"
+                        '[axes.vision]\nfactor = "gaussian_noise"\nmodality = "vision"\nlevels = [1.0]\n')
+    out, store = tmp_path / "report", tmp_path / "s.sqlite"
     assert main(["run", str(protocol), "--policy", "expert", "--workers", "1", "--quiet", "--store",
-                 str(tmp_path / "s.sqlite"), "--out", str(out)]) == 0
-    assert "wrote report" in capsys.readouterr().out
+                 str(store), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "wrote report" in printed and f"episodes stored in {store}: 4 new, 0 already there" in printed
     for name in ("success.csv", "README.md", "index.html", "tables/cells.csv", "figures/curves_mini_insertion.png",
                  "figures/examples_mini_insertion.png"):
         assert (out / name).is_file(), name
+    # The console, success.csv and the report read one per-cell summary, and name conditions alike.
+    table = [line.split() for line in printed.splitlines() if line.startswith("insertion")]
+    assert [row[2] for row in table] == ["clean", "vision=1"]  # not "clean 0", not "1.0"
+    report = pd.read_csv(out / "tables" / "cells.csv")
+    assert list(report["condition"]) == ["clean", "vision=1"]
+    success = pd.read_csv(out / "success.csv")
+    assert list(success["condition"]) == list(report["condition"])
+    assert list(success["successes"]) == list(report["successes"]) and "seed_interval" in success
+
+
+def test_the_sweep_table_counts_seeds_by_checkpoint_and_keeps_sampled_episodes_apart(tmp_path):
+    """Two checkpoints with one training seed are two seeds; mean-action and sampled episodes are two rows."""
+    from m3l_eval.report import format_cell_table, sweep_cells
+    from m3l_eval.store import ResultsStore
+
+    path = tmp_path / "s.sqlite"
+    fill_store(path, {"m3l": RATES["m3l"]}, seeds_per_method={"m3l": 2}, episodes=6, rng=1)
+    with ResultsStore(path) as store:
+        episodes = store.episodes()
+        store.db.execute("UPDATE episodes SET training_seed = 0")
+        store.db.execute("UPDATE episodes SET deterministic = 0 WHERE episode_seed = 1000")
+        store.db.commit()
+        episodes, runs = store.episodes(), store.runs()
+    cells = sweep_cells(episodes, runs)
+    clean = cells[cells["cell"] == "{}"]
+    assert sorted(clean["deterministic"]) == [False, True] and list(clean["seeds"]) == [2, 2]
+    text = format_cell_table(cells)
+    assert "m3l (stochastic)" in text and "t over seeds" in text
 
 
 def _tiny_checkpoint(path, method, seed, successes, train_config=None):

@@ -1,5 +1,7 @@
 """`m3l-eval figures` on a simulated store holding the data of every appendix figure but Fig. 13."""
 
+import re
+
 import pandas as pd
 import pytest
 
@@ -50,9 +52,8 @@ def paper(tmp_path_factory):
     root = tmp_path_factory.mktemp("paper")
     store = root / "s.sqlite"
     fill_store(store, {m: {"{}": 0.9, '{"azimuth":20.0}': 0.5} for m in METHODS}, episodes=10, protocol="camera_pose",
-               task="hand_egg", protocol_text=CAMERA, cells=CAMERA_CELLS, first_seed=0)
-    fill_store(store, {m: {"{}": 0.9, '{"colour":"red"}': 0.6, '{"constant_vision":"initial"}': 0.1} for m in METHODS},
-               episodes=10, protocol="pen_colour", task="hand_pen", protocol_text=PEN, cells=PEN_CELLS, first_seed=0)
+               task="hand_egg", protocol_text=CAMERA, cells=CAMERA_CELLS, first_seed=0,
+               seeds_per_method={m: 2 for m in METHODS})
     curves = {}
     for method, task in (("m3l", "insertion"), ("vision-mae", "insertion"), ("m3l", "door"), ("touch-mae", "door")):
         source = f"policies/{task}-{method}-s0.safetensors"
@@ -65,6 +66,14 @@ def paper(tmp_path_factory):
         fill_store(store, {m: {"{}": 0.8, '{"vision":0.2}': 0.4} for m in methods + ["e2e"]},
                    episodes=10, protocol="noise", task=task, protocol_text=NOISE, cells=NOISE_CELLS, first_seed=0,
                    sources={(m, 0): curves[(m, task)] for m in methods})
+    # Fig. 15 compares methods with 3 and 2 training seeds (m3l 3): one interval kind for all of them.
+    fill_store(store, {"m3l": {"{}": 0.9, '{"colour":"red"}': 0.6, '{"constant_vision":"initial"}': 0.1}},
+               episodes=10, protocol="pen_colour", task="hand_pen", protocol_text=PEN, cells=PEN_CELLS, first_seed=0,
+               seeds_per_method={"m3l": 3}, rng=9, seed_sd=0.2)
+    fill_store(store, {m: {"{}": 0.9, '{"colour":"red"}': 0.5, '{"constant_vision":"initial"}': 0.2}
+                       for m in ("m3l-vision", "vision-mae")}, episodes=10, protocol="pen_colour", task="hand_pen",
+               protocol_text=PEN, cells=PEN_CELLS, first_seed=0, seeds_per_method={"m3l-vision": 2, "vision-mae": 2},
+               rng=10, seed_sd=0.2)
     with ResultsStore(store) as s:
         episodes, runs, policies = read_store_frames(s)
     lines = []
@@ -82,7 +91,7 @@ def test_each_figure_with_data_is_made_and_fig13_says_what_it_lacks(paper):
     # Fig. 12 is drawn for every task with noise sweeps of m3l and e2e, the paper's insertion first.
     for name in ("fig10_insertion_learning_curves", "fig11_m3l_vs_touch_learning_curves", "fig12a_noise_insertion",
                  "fig12bc_noise_examples_insertion", "fig12a_noise_door", "fig12bc_noise_examples_door",
-                 "fig15_egg_pen", "constant_vision_check"):
+                 "fig15_egg_pen", "constant_vision_check_hand_pen"):
         for ext in ("png", "pdf", "csv"):
             assert (out / f"{name}.{ext}").is_file(), (name, ext)
     assert any(line.startswith("skipped fig13: no m3l checkpoint file found") for line in lines)
@@ -107,7 +116,39 @@ def test_figures_draw_the_right_rows(paper):
     # Constant vision is a modality ablation, not a generalization condition: it is left out of Fig. 15.
     assert by_row == {"in-domain": {"clean"}, "generalization": {"azimuth=20", "colour=red"}}
     assert set(fig15["method"]) == set(METHODS)
-    cv = pd.read_csv(out / "constant_vision_check.csv")
+    cv = pd.read_csv(out / "constant_vision_check_hand_pen.csv")
     assert set(cv["condition"]) == {"clean", "constant_vision=initial"} and set(cv["task"]) == {"hand_pen"}
-    paired = pd.read_csv(out / "constant_vision_check_paired.csv")
-    assert len(paired) == 3 and (paired["drop"] > 0.5).all()
+    paired = pd.read_csv(out / "constant_vision_check_hand_pen_paired.csv")
+    # One row per method and condition; the drops pool each method's seeds' pairs.
+    assert len(paired) == 3 and (paired["drop"] > 0.3).all()
+
+
+CAPTION_WORDS = {"seed": "seed-level interval", "pooled": "Wilson interval on each cell's episodes pooled",
+                 "none": "", "evaluation episodes, Wilson": "Wilson interval on each evaluation's episodes"}
+
+
+def test_every_figure_draws_one_interval_kind_and_names_it(paper):
+    out, result, _ = paper
+    readme = (out / "README.md").read_text()
+    captions = dict(re.findall(r"^## (\S+)\n\n!\[[^]]*\]\([^)]*\)\n\n(.*)$", readme, flags=re.M))
+    for csv in sorted(out.glob("*.csv")):
+        kinds = set(pd.read_csv(csv)["interval_kind"])
+        assert len(kinds) == 1, (csv.name, kinds)
+        if csv.stem in captions:
+            assert CAPTION_WORDS[kinds.pop()] in captions[csv.stem], csv.stem
+    # Fig. 15: m3l (3 seeds) and the 2-seed methods all get the seed-level interval, never a pooled one.
+    fig15 = pd.read_csv(out / "fig15_egg_pen.csv")
+    assert set(fig15["interval_kind"]) == {"seed"} and set(fig15["seeds"]) == {2, 3}
+    assert set(fig15["interval"]) <= {"seed mean, Student t", "seed mean, pooled Wilson (all seeds equal)"}
+    assert "m3l 2-3 seeds, m3l-vision 2 seeds, vision-mae 2 seeds" in captions["fig15_egg_pen"]
+    # Fig. 12a on the door: one seed a method, so the pooled interval, and the caption says why.
+    assert "a seed-level interval needs at least 2 seeds" in captions["fig12a_noise_door"]
+
+
+def test_a_method_left_out_of_a_figure_is_named_with_the_reason(paper):
+    out, _, _ = paper
+    readme = (out / "README.md").read_text()
+    door = next(line for line in readme.splitlines() if line.startswith("Fig. 12a") and " door," in line)
+    assert "Left out: touch-mae (Fig. 12 compares M3L with end-to-end" in door
+    fig10 = next(line for line in readme.splitlines() if line.startswith("Fig. 10"))
+    assert "Not drawn: e2e, qi2023, touch-mae, m3l-vision, privileged (no learning curves" in fig10

@@ -80,6 +80,22 @@ def test_figure_csvs_are_the_tables_they_draw(report):
     assert std['{"vision":0.1}'] < std['{"vision":0.2}'] < std['{"vision":0.4}']
 
 
+def test_every_figure_csv_names_its_one_interval_kind_and_its_caption_says_it(report):
+    out, result = report
+    captions = {f.name: f.caption for f in result.figures}
+    words = {"seed": "seed-level interval", "pooled": "Wilson interval on each cell's episodes pooled"}
+    for f in result.figures:
+        kinds = set(pd.read_csv(out / "figures" / f"{f.name}.csv")["interval_kind"])
+        assert len(kinds) == 1, (f.name, kinds)
+        kind = kinds.pop()
+        if f.name.startswith(("curves_", "generalization_")):
+            assert kind == "seed" and words[kind] in captions[f.name], f.name  # 2 seeds each
+    curves = pd.read_csv(out / "tables" / "curves.csv")
+    assert set(curves["interval_kind"]) == {"seed"}
+    readme = (out / "README.md").read_text()
+    assert "| interval |" in readme and "seed mean, Student t over training seeds" in readme  # the curves table
+
+
 def _write_outcomes(path, outcomes: dict):
     """Episodes with given outcomes: outcomes[cell] = 0/1 array over episode seeds (one policy)."""
     with ResultsStore(path) as store:

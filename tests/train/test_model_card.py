@@ -1,0 +1,42 @@
+"""A model card's numbers come from the sweeps' episode path and the reports' per-cell summary: the card
+of a checkpoint equals a sweep of the card's seeds, episode for episode."""
+
+from dataclasses import replace
+
+import pytest
+
+from m3l_eval.evaluate import parse_protocol
+from m3l_eval.evaluate.sweep import run_sweep
+from m3l_eval.models import get_method
+from m3l_eval.report.analysis import cell_table
+from m3l_eval.store import ResultsStore
+from m3l_eval.train.checkpoint import save_checkpoint
+from m3l_eval.train.model_card import CARD_FIRST_SEED, evaluate_in_domain
+from m3l_eval.train.ppo import model_spec
+from m3l_eval.train.presets import preset
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """An untrained privileged insertion policy (state only: no rendering, quick episodes)."""
+    cfg = replace(preset("cpu", "insertion", "privileged"), n_envs=1, rollout=64, batch_size=32, total_steps=64)
+    spec = replace(model_spec("privileged", cfg, 3, 0, 23), hidden=(16, 16))  # small: quick to build and load
+    path = tmp_path_factory.mktemp("card") / "insertion-privileged-s3.safetensors"
+    obs_spec = {"keys": ["state"], "frame_stack": cfg.frame_stack, "shapes": {"state": [cfg.frame_stack, 23]},
+                "action_dim": 3}
+    return save_checkpoint(path, get_method("privileged").build(spec), task="insertion", method="privileged",
+                           training_seed=3, env_steps=64, train_config={**cfg.to_dict(), "preset": "cpu"},
+                           model_spec=spec, obs_spec=obs_spec)
+
+
+def test_the_card_is_the_summary_of_a_sweep_of_its_seeds(checkpoint, tmp_path):
+    # The random reference's bound given: the card runs only the checkpoint (state only, no rendering).
+    card = evaluate_in_domain(checkpoint, episodes=2, batch=2, deterministic=False, random_high=0.5)
+    protocol = parse_protocol({"name": "anything", "task": "insertion", "episodes": 2, "first_seed": CARD_FIRST_SEED})
+    with ResultsStore(tmp_path / "s.sqlite") as store:
+        run_sweep(protocol, [str(checkpoint)], store, deterministic=False, batch_size=2, log=lambda _: None)
+        mine = cell_table(store.episodes(), by_policy=True).iloc[0]
+    assert (card.success, card.episodes) == (mine["successes"], mine["episodes"]) and card.episodes == 2
+    assert (card.low, card.high) == (mine["wilson_low"], mine["wilson_high"])
+    assert card.mean_return == mine["mean_return"]  # the same episodes, bit for bit
+    assert card.random_high == 0.5
