@@ -35,7 +35,33 @@ def one_line(text: str, limit: int = MAX_ERROR_CHARS) -> str:
     return text
 
 
+def _method_names() -> str:
+    from m3l_eval.models import METHODS  # pulls in torch: only when a help text shows the list
+
+    return ", ".join(METHODS)
+
+
+# Lists in help texts that come from a registry: a help text names the token, the formatter fills it in.
+_REGISTRY_LISTS = {"{methods}": _method_names}
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Fills the registry lists (`_REGISTRY_LISTS`) into help texts when help is shown, so they are
+    the registries' own and a command that shows no help imports none of them."""
+
+    def _get_help_string(self, action):
+        text = super()._get_help_string(action)
+        for token, names in _REGISTRY_LISTS.items():
+            if token in text:
+                text = text.replace(token, names().replace("%", "%%"))
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # one line instead of argparse's usage block
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
@@ -917,7 +943,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train a policy (PPO, with the joint MAE loss for MAE methods)")
     train.add_argument("--task", required=True, help="task name, e.g. insertion_v1 (see 'm3l-eval envs')")
     train.add_argument("--method", required=True,
-                       help="m3l, m3l-vision, vision-mae, touch-mae, e2e, qi2023, frozen, privileged")
+                       help="{methods}")
     train.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
     train.add_argument("--preset", default="cpu", help="cpu (default; 2 CPU cores) or paper (Table 1; for a GPU)")
     train.add_argument("--steps", type=int, default=None, help="total env steps (default: the preset's)")

@@ -82,3 +82,14 @@ def test_sweep_commands_hand_sigterm_back_as_they_found_it(tmp_path, capsys):
         assert signal.getsignal(signal.SIGTERM) is mine
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_train_help_lists_the_method_registry(capsys, monkeypatch):
+    from m3l_eval.models import METHODS
+
+    monkeypatch.setitem(METHODS, "toy-method", METHODS["e2e"])  # a method registered later is listed too
+    monkeypatch.setenv("COLUMNS", "400")  # one line: no wrap inside a hyphenated name
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert ", ".join(METHODS) in out and "toy-method" in out

@@ -13,6 +13,13 @@ Python reference runs the code it names, by the user's choice.
 `PolicyOptions` travel with every chunk to the workers, so each loads the policy the same way:
 `method` and `training_seed` label the policies whose files record none (SB3 zips record a seed only
 when one was given to the algorithm; a Python policy without `info` records neither).
+
+Dependency direction: `m3l_eval.train` imports `m3l_eval.evaluate` (PPO's periodic evaluation runs
+the episode runner, the model card runs a sweep), never the other way at import. The loaders of the
+toolkit's own file formats are registered here, once, at import, so every error that lists the
+formats lists them all; the checkpoint loader imports `m3l_eval.train.policy` (training owns the
+checkpoint format it writes) only when a checkpoint is loaded, so importing evaluation never
+imports training, torch or the models.
 """
 
 from __future__ import annotations
@@ -43,6 +50,16 @@ POLICY_LOADERS: dict[str, Callable[[Path], Policy]] = {}
 
 def register_policy_loader(suffix: str, loader: Callable[[Path], Policy]) -> None:
     POLICY_LOADERS[suffix] = loader
+
+
+def _load_checkpoint(path: Path) -> Policy:
+    """A checkpoint of this toolkit; training, which writes the format, reads it (imported here, on use)."""
+    from m3l_eval.train.policy import load_checkpoint_file
+
+    return load_checkpoint_file(path)
+
+
+register_policy_loader(".safetensors", _load_checkpoint)
 
 
 def _builtin(ref: str) -> tuple[str, str | None] | None:
@@ -81,8 +98,6 @@ def _load_file(path: Path, task: str | None, options: PolicyOptions) -> Policy:
         from m3l_eval.evaluate.sb3 import load_sb3_policy
 
         return load_sb3_policy(path, task, options)
-    if path.suffix == ".safetensors" and path.suffix not in POLICY_LOADERS:
-        import m3l_eval.train.policy  # noqa: F401  (registers the checkpoint loader)
     loader = POLICY_LOADERS.get(path.suffix)
     if loader is None:
         known = ", ".join(sorted({*POLICY_LOADERS, ".zip"}))

@@ -1,4 +1,9 @@
-"""A trained agent as an evaluation policy: `act(obs_batch, deterministic=True)` on batches."""
+"""A trained agent as an evaluation policy: `act(obs_batch, deterministic=True)` on batches.
+
+Training imports evaluation, one way: `m3l_eval.evaluate.loading` registers the `.safetensors`
+loader at its own import and calls `load_checkpoint_file` here only when a checkpoint is loaded, so
+this module registers nothing and evaluation never imports training at module level.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from m3l_eval.evaluate.loading import register_policy_loader
+from m3l_eval.evaluate.loading import PolicyLoadError
 from m3l_eval.evaluate.policies import Policy, PolicyInfo
 from m3l_eval.models import Agent
 from m3l_eval.train.checkpoint import CheckpointError, check_fits_task, file_digest, load_agent, obs_to_torch
@@ -40,13 +45,9 @@ def load_checkpoint_policy(path: Path) -> AgentPolicy:
     return AgentPolicy(agent, info)
 
 
-def _loader(path: Path) -> AgentPolicy:
+def load_checkpoint_file(path: Path) -> AgentPolicy:
+    """`load_checkpoint_policy` for `--policy`: a bad checkpoint is a PolicyLoadError with its reason."""
     try:
         return load_checkpoint_policy(path)
     except CheckpointError as err:
-        from m3l_eval.evaluate.loading import PolicyLoadError
-
         raise PolicyLoadError(str(err)) from None
-
-
-register_policy_loader(".safetensors", _loader)

@@ -6,7 +6,8 @@ import os
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import FrameStackObservation
+
+from m3l_eval.evaluate.frames import FrameStackEnv
 
 
 def _make(env_id: str, obs_keys: tuple[str, ...], frame_stack: int):
@@ -15,7 +16,7 @@ def _make(env_id: str, obs_keys: tuple[str, ...], frame_stack: int):
         import m3l_eval  # noqa: F401  (a spawned worker must register the tasks itself)
 
         env = gym.make(env_id, obs_keys=obs_keys)
-        return FrameStackObservation(env, frame_stack)  # a leading frame axis even for 1 frame
+        return FrameStackEnv(env, frame_stack)  # the evaluation's stacker; a leading frame axis even for 1 frame
     return thunk
 
 

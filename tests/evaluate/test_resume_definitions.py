@@ -59,7 +59,7 @@ def test_the_cli_refuses_a_redefined_protocol_in_one_line(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", str(path), "--policy", "random", "--store", store, "--workers", "1", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "20.0" in out and "10.0" not in out
+    assert "cam=20 " in out and "cam=10 " not in out
     _write(path, axis="distance", levels="0.9")
     assert main(["run", str(path), "--policy", "random", "--store", store, "--workers", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
