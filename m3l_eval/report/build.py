@@ -435,17 +435,23 @@ def _examples_figures(writer: _Writer, run, protocol, task, cells, section, stem
     except Exception as err:  # rendering needs the task and a GL context; the tables do not
         writer.skip(f"example observations for {section}: {type(err).__name__}: {err}")
         return
-    parts = plots.split_example_rows(plots.example_rows(ex))
+    write_example_figures(
+        writer, ex, f"examples_{stem}", section,
+        lambda part: f"Observations of {task} under the conditions of {protocol}{part}: first episode seed, after a "
+                     "few expert steps; each row is one observation (the image, or a touch sensor as shear arrows "
+                     "coloured by normal pressure, in policy units) under one axis's levels, the clean observation first")
+
+
+def write_example_figures(writer, examples: list[dict], name: str, section: str, caption) -> None:
+    """Example observations as figures of at most plots.MAX_EXAMPLE_ROWS rows, each with the table of the
+    cells it shows; `caption(part)` gets " (part i of n)" when there is more than one figure, else ""."""
+    parts = plots.split_example_rows(plots.example_rows(examples))
     for i, rows in enumerate(parts, start=1):
         shown = list(dict.fromkeys(e["cell"] for r in rows for e in r["panels"]))
-        name = f"examples_{stem}" + (f"_{i}" if len(parts) > 1 else "")
-        fig = plots.plot_observation_examples(rows)
-        writer.figure(fig, name, plots.observation_example_table([e for e in ex if e["cell"] in shown]),
-                      f"Observations of {task} under the conditions of {protocol}"
-                      + (f" (part {i} of {len(parts)})" if len(parts) > 1 else "")
-                      + ": first episode seed, after a few expert steps; each row is one observation (the image, or a "
-                        "touch sensor as shear arrows coloured by normal pressure, in policy units) under one axis's "
-                        "levels, the clean observation first", section)
+        several = len(parts) > 1
+        writer.figure(plots.plot_observation_examples(rows), name + (f"_{i}" if several else ""),
+                      plots.observation_example_table([e for e in examples if e["cell"] in shown]),
+                      caption(f" (part {i} of {len(parts)})" if several else ""), section)
 
 
 def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> None:

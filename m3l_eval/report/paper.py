@@ -28,7 +28,7 @@ import pandas as pd
 
 from m3l_eval.report import plots
 from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, analyse, sorted_methods
-from m3l_eval.report.build import _find_file, _Writer, learning_band_text
+from m3l_eval.report.build import _find_file, _Writer, learning_band_text, write_example_figures
 from m3l_eval.report.folders import (PAPER_MARKER, PAPER_TITLE, StoreRef, claim_folder, prune_earlier_files,
                                      store_record)
 from m3l_eval.report.intervals import interval_caption, one_kind
@@ -246,16 +246,11 @@ def _fig12_task(writer, a, protocol, task, points, runs, render, made, skip):
         ticks = {r.cell: f"σ² {r.variance_tick}" for r in points.itertuples()}
         for e in examples:
             e["tick"] = "clean" if e["cell"] == CLEAN else ticks.get(e["cell"], e["tick"])
-        parts = plots.split_example_rows(plots.example_rows(examples))
-        for i, rows in enumerate(parts, start=1):
-            shown = list(dict.fromkeys(e["cell"] for r in rows for e in r["panels"]))
-            name = f"fig12bc_noise_examples_{task}" + (f"_{i}" if len(parts) > 1 else "")
-            fig = plots.plot_observation_examples(rows)
-            writer.figure(fig, name, plots.observation_example_table([e for e in examples if e["cell"] in shown]),
-                          f"Fig. 12b/c: what the policy sees on {task} at the sweep's noise levels (σ² per panel; "
-                          f"a 'both' level gives vision/tactile): each row is one observation under one axis's "
-                          f"levels, the clean one first; touch as shear arrows coloured by normal pressure"
-                          + (f" (part {i} of {len(parts)})" if len(parts) > 1 else ""), "paper")
+        write_example_figures(
+            writer, examples, f"fig12bc_noise_examples_{task}", "paper",
+            lambda part: f"Fig. 12b/c: what the policy sees on {task} at the sweep's noise levels (σ² per panel; "
+                         f"a 'both' level gives vision/tactile): each row is one observation under one axis's "
+                         f"levels, the clean one first; touch as shear arrows coloured by normal pressure{part}")
         made("fig12b/c")
     except Exception as err:  # rendering needs the task and a GL context
         skip("fig12b/c", f"could not render: {type(err).__name__}: {err}")
