@@ -10,7 +10,8 @@ from m3l_eval.envs.hand import FACTORS as _HAND_FACTORS
 from m3l_eval.envs.insertion import FACTORS as _INSERTION_FACTORS
 from m3l_eval.envs.insertion import PEG_COLOURS as _PEG_COLOURS
 from m3l_eval.envs.insertion import PEG_SETS as _PEG_SETS
-from m3l_eval.envs.registry import TASKS, TaskSpec, UnknownTaskError, get_task, register_task
+from m3l_eval.envs.registry import (TASKS, ResetRole, TaskSpec, UnknownTaskError, get_task, register_task,
+                                    task_versions)
 
 # Insertion-v0 is kept on purpose (its policies and stores keep their meaning), so Gymnasium's
 # "out of date, consider v1" notice on every make would only be noise, and it broke the CLI's
@@ -19,8 +20,9 @@ from m3l_eval.envs.registry import TASKS, TaskSpec, UnknownTaskError, get_task, 
 warnings.filterwarnings("ignore", message=r".*m3l_eval/Insertion-v0 is out of date")
 
 # What both insertion versions share: only their contacts differ.
-_INSERTION = dict(max_episode_steps=300, factors=_INSERTION_FACTORS, colour_option="peg_rgba", colours=_PEG_COLOURS,
-                  object_set_option="peg", object_sets=tuple(_PEG_SETS))
+_INSERTION = dict(family="insertion", max_episode_steps=300, factors=_INSERTION_FACTORS,
+                  reset_roles={"camera": ResetRole("camera"), "colour": ResetRole("peg_rgba", _PEG_COLOURS),
+                               "object_set": ResetRole("peg", tuple(_PEG_SETS))})
 
 register_task(TaskSpec(
     name="insertion",
@@ -35,6 +37,7 @@ register_task(TaskSpec(
     name="insertion_v1",
     env_id="m3l_eval/Insertion-v1",
     entry_point="m3l_eval.envs.insertion:InsertionV1Env",
+    version=1,
     description="Insertion with v1 contacts (the default since v1 shipped): a peg pressed down beside the hole "
                 "still slides toward it on a broad holder block (35 mm walls, soft friction 0.3, a light press).",
     **_INSERTION,
@@ -48,10 +51,8 @@ register_task(TaskSpec(
     description="Press down the lever handle of a latched door, held by friction in a two-finger tactile "
                 "gripper, until the latch releases, then pull the door open past 0.3 rad without losing the handle.",
     factors=_DOOR_FACTORS,
-    colour_option="door_rgba",
-    colours=_DOOR_COLOURS,
-    placement_option="placement",
-    placements=tuple(_DOOR_PLACEMENTS),
+    reset_roles={"camera": ResetRole("camera"), "colour": ResetRole("door_rgba", _DOOR_COLOURS),
+                 "placement": ResetRole("placement", tuple(_DOOR_PLACEMENTS))},
 ))
 
 _TARGET = "a fixed orientation (2.0 rad about -z) to within 0.1 rad"
@@ -68,8 +69,7 @@ for _task, _id, _cls, _goal in (
         max_episode_steps=100,
         description=f"{_goal}, in the palm of a Shadow hand (20 joint targets); touch on 17 hand links.",
         factors=_HAND_FACTORS[_task],
-        colour_option="object_rgba",
-        colours=_HAND_COLOURS[_task],
+        reset_roles={"camera": ResetRole("camera"), "colour": ResetRole("object_rgba", _HAND_COLOURS[_task])},
     ))
 
-__all__ = ["TASKS", "TaskSpec", "UnknownTaskError", "get_task", "register_task"]
+__all__ = ["TASKS", "ResetRole", "TaskSpec", "UnknownTaskError", "get_task", "register_task", "task_versions"]

@@ -7,6 +7,12 @@ Every factor has a default level, the clean condition, which must leave the epis
 bit for bit. Observation factors draw their randomness from the episode seed, so a rerun draws
 the same noise and the clean and perturbed runs of a seed start from the same state.
 
+A factor also owns its meaning for reports and figures: its severity axis (`severity`, and for a
+factor whose severity is a standard deviation its `variance`), the axis's `unit`, `tick` labels and
+`axis_title`, what it acts on (`modalities`, `acts_on`) and whether it replaces a modality's
+content (`replaces`). The report reads these and names no factor; a factor it does not know (a
+store written by another version) is shown through `factor_meaning`'s generic stand-in.
+
 Observation factors do not commute (noise then a held frame freezes the noise; a held frame then
 noise draws fresh noise every step), so a cell's observation factors are applied in one fixed
 order whatever the protocol's design or axis names: by `stage` (ablations that replace a
@@ -15,9 +21,12 @@ modality's content, then additive noise), then by factor name, then by axis name
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 FACTORS: dict[str, type["Factor"]] = {}
+PLUGIN_FAILURES: dict[str, str] = {}  # factor plugin (entry point) name -> why it did not import
 
 # Application order of observation factors within a cell (see the module docstring).
 STAGE_REPLACE = 1  # constant_vision, zero_tactile, frozen_tactile, tactile_dropout
@@ -41,8 +50,20 @@ def register_factor(name: str):
 
 def get_factor(name: str) -> type["Factor"]:
     if name not in FACTORS:
-        raise FactorError(f"unknown factor {name!r}; available: {', '.join(sorted(FACTORS))}")
+        failed = "".join(f"; factor plugin {k!r} failed to import ({why}): fix or uninstall it"
+                         for k, why in sorted(PLUGIN_FAILURES.items()))
+        raise FactorError(f"unknown factor {name!r}; available: {', '.join(sorted(FACTORS))}{failed}")
     return FACTORS[name]
+
+
+def factor_meaning(name: str, params: dict | None = None) -> "Factor":
+    """The factor `name` with `params`, to read its meaning from; for a factor this version does not
+    know or parameters it refuses (a store written by another version), a generic stand-in that
+    reads numbers as severities and shows every level as text."""
+    try:
+        return get_factor(name)(**(params or {}))
+    except FactorError:
+        return _GenericFactor(name, params or {})
 
 
 class Factor:
@@ -96,6 +117,45 @@ class Factor:
         axes of one cell must not set the same target (one would silently win)."""
         return frozenset()
 
+    def replaces(self) -> frozenset[str]:
+        """Observation keys whose content this factor replaces (an ablation: a held image, zeroed
+        touch), as opposed to perturbing it; empty for noise and scene factors."""
+        return self.modalities if self.kind == "observation" and self.stage == STAGE_REPLACE else frozenset()
+
+    # ---- meaning, for reports and figures ------------------------------------------------------
+    @property
+    def unit(self) -> str:
+        """What the severity x of this factor's axes is, for axis labels."""
+        return self.name + (f" {self.params['axis']}" if "axis" in self.params else "")
+
+    def axis_title(self, axis: str) -> str:
+        """A panel or axis title for an axis named `axis` of this factor: what its ticks are."""
+        return axis if axis == self.unit else f"{axis} ({self.unit})"
+
+    def numeric_axis(self, levels) -> bool:
+        """Whether an axis with these levels is a severity curve (numbers, and a numeric clean level)."""
+        default = self.default_level
+        return (bool(levels) and all(_is_number(v) for v in levels)
+                and default is not None and not isinstance(default, (dict, str, bool)))
+
+    def severity(self, level) -> float | None:
+        """A level's numeric severity (the curve's x), or None for a level that has none."""
+        return float(level) if _is_number(level) else None
+
+    def variance(self, level) -> float | None:
+        """The variance a level stands for, where the severity is a standard deviation; else None."""
+        return None
+
+    def tick(self, level) -> str:
+        """A level as a short tick label: 0.05, heldout."""
+        return level_text(level)
+
+    def curve_ticks(self, level, x: float) -> tuple[str, str]:
+        """A severity curve's tick labels at a level whose severity is x: (on the severity axis, on
+        the variance axis; "" where the factor has none)."""
+        variance = self.variance(level)
+        return f"{x:g}", "" if variance is None else f"{variance:.3g}"
+
     # ---- effect --------------------------------------------------------------------------------
     def reset_options(self, level, task: str) -> dict:
         """Scene factors: the task reset options for this level."""
@@ -104,6 +164,33 @@ class Factor:
     def perturbation(self, level, episode_seed: int) -> "ObservationPerturbation | None":
         """Observation factors: a fresh per-episode perturbation (None at the default level)."""
         return None
+
+
+class _GenericFactor(Factor):
+    """What a report knows of an axis whose factor it cannot build: its name and parameters."""
+
+    def __init__(self, name: str, params: dict):
+        self.name, self.params = name, dict(params)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def level_text(level) -> str:
+    """A level (JSON text or value) as short text: 0.2, heldout, vision 0.05 / tactile 0.1."""
+    if isinstance(level, str):
+        try:
+            level = json.loads(level)
+        except ValueError:
+            return level
+    if isinstance(level, dict):
+        return " / ".join(f"{k} {level_text(v)}" for k, v in level.items())
+    if isinstance(level, list):
+        return ", ".join(level_text(v) for v in level)
+    if isinstance(level, float):
+        return f"{level:g}"
+    return str(level)
 
 
 class ObservationPerturbation:

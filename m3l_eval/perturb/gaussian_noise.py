@@ -67,6 +67,45 @@ class GaussianNoise(Factor):
         return {"modality": self.modality, "sigma_vision": s["vision"], "sigma_tactile": s["tactile"],
                 "variance_vision": s["vision"] ** 2, "variance_tactile": s["tactile"] ** 2}
 
+    # ---- meaning: the severity is sigma (vision sigma for `both`), the paper plots its variance ----
+    @property
+    def unit(self) -> str:
+        return f"noise σ, {'vision/tactile' if self.modality == 'both' else self.modality}"
+
+    def axis_title(self, axis: str) -> str:
+        return "noise σ, vision / tactile" if self.modality == "both" else f"noise σ, {self.modality}"
+
+    def numeric_axis(self, levels) -> bool:
+        return True
+
+    def _report_sigmas(self, level) -> dict | None:
+        """sigmas() for a stored level, None for one it cannot read (a report never raises on a level)."""
+        try:
+            return self.sigmas(level)
+        except FactorError:
+            return None
+
+    def severity(self, level) -> float | None:
+        sig = self._report_sigmas(level)
+        if sig is None:
+            return None
+        return sig["tactile"] if self.modality == "tactile" else sig["vision"]
+
+    def variance(self, level) -> float | None:
+        x = self.severity(level)
+        return None if x is None else x * x
+
+    def tick(self, level) -> str:
+        sig = self._report_sigmas(level) if self.modality == "both" else None
+        return f"{sig['vision']:g}/{sig['tactile']:g}" if sig is not None else super().tick(level)
+
+    def curve_ticks(self, level, x: float) -> tuple[str, str]:
+        if self.modality == "both":
+            sig = self.sigmas(level)
+            return (f"{sig['vision']:g}/{sig['tactile']:g}",
+                    f"{sig['vision'] ** 2:.3g}/{sig['tactile'] ** 2:.3g}")
+        return f"{x:g}", f"{x * x:.3g}"
+
     def perturbation(self, level, episode_seed: int):
         if self.is_default(level):
             return None

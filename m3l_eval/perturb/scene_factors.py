@@ -1,5 +1,9 @@
 """Scene factors: forwarded to the task's reset options through the roles its TaskSpec declares.
 
+Each scene factor plays one role (`role`: camera, colour, object_set, placement); a task maps the
+roles it offers to its own reset options (`TaskSpec.reset_roles`), so a new scene factor is one
+class here (or in its own module) with a role, and the tasks that offer the role name its option.
+
 - `camera_pose`: offsets from the task's default view. A level is a table
   `{ azimuth = deg, elevation = deg, distance = factor, lookat = [dx, dy, dz] }`, or, with the
   parameter `axis`, a single number on that axis.
@@ -25,12 +29,22 @@ CAMERA_AXES = ("azimuth", "elevation", "distance", "lookat")
 _CAMERA_DEFAULT = {"azimuth": 0.0, "elevation": 0.0, "distance": 1.0, "lookat": [0.0, 0.0, 0.0]}
 
 
-def _option_for(task: str, role: str, factor: str) -> str:
-    spec = get_task(task)
-    key = getattr(spec, f"{role}_option")
-    if key is None:
-        raise FactorError(f"factor {factor!r} does not apply to task {spec.name!r} (it has no {role} option)")
-    return key
+class SceneFactor(Factor):
+    """A factor forwarded to the reset option that plays its `role` on the task."""
+
+    kind = "scene"
+    role: str = ""
+
+    def reset_role(self, task: str):
+        """The task's ResetRole for this factor's role; FactorError if the task has none."""
+        spec = get_task(task)
+        found = spec.role(self.role)
+        if found is None:
+            raise FactorError(f"factor {self.name!r} does not apply to task {spec.name!r} (it has no {self.role} option)")
+        return found
+
+    def check_task(self, task):
+        self.reset_role(task)
 
 
 def _default_camera(task: str):
@@ -42,8 +56,8 @@ def _default_camera(task: str):
 
 
 @register_factor("camera_pose")
-class CameraPose(Factor):
-    kind = "scene"
+class CameraPose(SceneFactor):
+    role = "camera"
     modalities = frozenset({"image"})  # it changes the rendering only: a policy without images cannot see it
     params_allowed = ("axis",)
 
@@ -84,9 +98,6 @@ class CameraPose(Factor):
     def describe(self, level):
         return {**_CAMERA_DEFAULT, **self.offsets(level)}
 
-    def check_task(self, task):
-        _option_for(task, "camera", self.name)
-
     def check_level_for_task(self, level, task):
         """The offsets applied to the task's default view, checked as its reset would check them (e.g. an
         elevation offset that takes the camera past the pole), so they fail at load, not mid-sweep."""
@@ -108,12 +119,12 @@ class CameraPose(Factor):
         # Only this axis's offsets: the protocol merges the camera options of a cell's axes.
         if self.is_default(level):
             return {}
-        return {_option_for(task, "camera", self.name): self.offsets(level)}
+        return {self.reset_role(task).option: self.offsets(level)}
 
 
 @register_factor("object_colour")
-class ObjectColour(Factor):
-    kind = "scene"
+class ObjectColour(SceneFactor):
+    role = "colour"
     modalities = frozenset({"image"})  # it changes the rendering only: a policy without images cannot see it
     default_level = "train"
 
@@ -128,13 +139,10 @@ class ObjectColour(Factor):
         level = self.check_level(level)
         if not isinstance(level, str):
             return level
-        colours = get_task(task).colours
+        colours = self.reset_role(task).choices
         if level not in colours:
             raise FactorError(f"task {task!r} has no colour {level!r}; named colours: {sorted(colours)}")
         return list(colours[level])
-
-    def check_task(self, task):
-        _option_for(task, "colour", self.name)
 
     def check_level_for_task(self, level, task):
         self.rgba(level, task)
@@ -151,12 +159,12 @@ class ObjectColour(Factor):
     def reset_options(self, level, task):
         if self.is_default(level):
             return {}
-        return {_option_for(task, "colour", self.name): self.rgba(level, task)}
+        return {self.reset_role(task).option: self.rgba(level, task)}
 
 
 @register_factor("object_set")
-class ObjectSet(Factor):
-    kind = "scene"
+class ObjectSet(SceneFactor):
+    role = "object_set"
     default_level = "train"
 
     def check_level(self, level):
@@ -164,35 +172,29 @@ class ObjectSet(Factor):
             raise FactorError(f"object_set level must be a set name such as 'train' or 'heldout', got {level!r}")
         return level
 
-    def check_task(self, task):
-        _option_for(task, "object_set", self.name)
-
     def check_level_for_task(self, level, task):
-        spec = get_task(task)
-        return as_choice(self.check_level(level), spec.object_sets, f"object_set level for {spec.name}")
+        return as_choice(self.check_level(level), self.reset_role(task).choices,
+                         f"object_set level for {get_task(task).name}")
 
     def option_targets(self, level):
         return frozenset({"object set"})
 
     def reset_options(self, level, task):
         level = self.check_level_for_task(level, task)
-        return {} if level == self.default_level else {get_task(task).object_set_option: level}
+        return {} if level == self.default_level else {self.reset_role(task).option: level}
 
 
 @register_factor("door_placement")
-class DoorPlacement(Factor):
-    kind = "scene"
+class DoorPlacement(SceneFactor):
+    role = "placement"
     default_level = "in_domain"
 
     def check_level(self, level):
         return as_choice(level, ("in_domain", "generalization"), "door_placement level")
-
-    def check_task(self, task):
-        _option_for(task, "placement", self.name)
 
     def option_targets(self, level):
         return frozenset({"door placement"})
 
     def reset_options(self, level, task):
         level = self.check_level(level)
-        return {} if level == self.default_level else {_option_for(task, "placement", self.name): level}
+        return {} if level == self.default_level else {self.reset_role(task).option: level}

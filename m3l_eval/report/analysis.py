@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from m3l_eval.perturb import FactorError, cell_applies
+from m3l_eval.perturb import Factor, FactorError, cell_applies, factor_meaning, level_text
 from m3l_eval.report.intervals import KINDS, POOLED, SEED, one_kind
 from m3l_eval.stats import (
     benjamini_hochberg_adjust,
@@ -91,22 +91,6 @@ def series_label(method: str, deterministic) -> str:
 
 # ---- levels and conditions -----------------------------------------------------------------------
 
-def level_text(level) -> str:
-    """A level (JSON text or value) as short text: 0.2, heldout, vision 0.05 / tactile 0.1."""
-    if isinstance(level, str):
-        try:
-            level = json.loads(level)
-        except ValueError:
-            return level
-    if isinstance(level, dict):
-        return " / ".join(f"{k} {level_text(v)}" for k, v in level.items())
-    if isinstance(level, list):
-        return ", ".join(level_text(v) for v in level)
-    if isinstance(level, float):
-        return f"{level:g}"
-    return str(level)
-
-
 def condition_label(cell: str) -> str:
     """'clean' or 'axis=level' (several axes joined by '; ')."""
     levels = json.loads(cell)
@@ -119,55 +103,46 @@ def condition_label(cell: str) -> str:
 
 @dataclass(frozen=True)
 class AxisInfo:
-    """What the report knows of one protocol axis (from the protocol text stored with its runs)."""
+    """What the report knows of one protocol axis (from the protocol text stored with its runs); what
+    its levels mean (severity, unit, ticks) is its factor's (`m3l_eval.perturb.factor_meaning`)."""
 
     name: str
     factor: str
     params: dict = field(default_factory=dict)
     levels: tuple = ()  # canonical levels in the protocol's order
-    default: object = None  # the clean level
-    numeric: bool = False  # levels map to a numeric severity
-    unit: str = ""  # what the severity x is, for axis labels
+    meaning: Factor = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        if self.meaning is None:
+            object.__setattr__(self, "meaning", factor_meaning(self.factor, self.params))
+
+    @property
+    def default(self):
+        """The clean level."""
+        return self.meaning.default_level
+
+    @property
+    def numeric(self) -> bool:
+        """Whether the levels map to a numeric severity (a robustness curve)."""
+        return self.meaning.numeric_axis(self.levels)
+
+    @property
+    def unit(self) -> str:
+        """What the severity x is, for axis labels."""
+        return self.meaning.unit
 
     def tick(self, level) -> str:
         """A level as a short tick label: 0.05, heldout; a 'both' noise table as vision/tactile sigma."""
-        if self.factor == "gaussian_noise" and self.params.get("modality") == "both":
-            sig = noise_sigmas(level, "both")
-            if sig is not None:
-                return f"{sig['vision']:g}/{sig['tactile']:g}"
-        return level_text(level)
+        return self.meaning.tick(level)
 
     @property
     def title(self) -> str:
         """What the ticks of :meth:`tick` are, for a panel or axis title."""
-        if self.factor == "gaussian_noise":
-            modality = self.params.get("modality")
-            return "noise σ, vision / tactile" if modality == "both" else f"noise σ, {modality}"
-        return self.name if self.name == self.unit else f"{self.name} ({self.unit})"
+        return self.meaning.axis_title(self.name)
 
     def severity(self, level) -> float | None:
-        """Numeric severity of a level: sigma for noise (vision sigma for 'both'), else the number."""
-        if self.factor == "gaussian_noise":
-            sig = noise_sigmas(level, self.params.get("modality"))
-            if sig is None:
-                return None
-            return sig["tactile"] if self.params.get("modality") == "tactile" else sig["vision"]
-        if isinstance(level, bool) or not isinstance(level, (int, float)):
-            return None
-        return float(level)
-
-
-def noise_sigmas(level, modality) -> dict | None:
-    """{'vision': s, 'tactile': s} for a gaussian_noise level (a number or a per-modality table)."""
-    if isinstance(level, dict):
-        try:
-            return {m: float(level.get(m, 0.0)) for m in ("vision", "tactile")}
-        except (TypeError, ValueError):
-            return None
-    if isinstance(level, bool) or not isinstance(level, (int, float)):
-        return None
-    s = float(level)
-    return {m: (s if modality in (m, "both") else 0.0) for m in ("vision", "tactile")}
+        """Numeric severity of a level (noise: sigma, vision sigma for 'both'), else None."""
+        return self.meaning.severity(level)
 
 
 def parse_protocol_text(text: str) -> dict:
@@ -180,16 +155,6 @@ def parse_protocol_text(text: str) -> dict:
             return {}
 
 
-def _factor_default(factor: str, params: dict):
-    """The factor's clean level, from the factor registry (None when it cannot be built)."""
-    try:
-        from m3l_eval.perturb import get_factor
-
-        return get_factor(factor)(**params).default_level
-    except Exception:  # unknown factor (a store from another version) or bad parameters
-        return None
-
-
 def axes_from_protocol_text(text: str) -> dict[str, AxisInfo]:
     raw = parse_protocol_text(text)
     axes = {}
@@ -197,23 +162,8 @@ def axes_from_protocol_text(text: str) -> dict[str, AxisInfo]:
         if not isinstance(spec, dict) or "factor" not in spec:
             continue
         params = {k: v for k, v in spec.items() if k not in ("factor", "levels")}
-        factor = str(spec["factor"])
-        levels = tuple(spec.get("levels") or ())
-        default = _factor_default(factor, params)
-        if factor == "gaussian_noise":
-            default = 0.0
-            numeric, unit = True, _noise_unit(params.get("modality"))
-        else:
-            numeric = bool(levels) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in levels)
-            unit = f"{factor}" + (f" {params['axis']}" if "axis" in params else "")
-        if numeric and (default is None or isinstance(default, (dict, str, bool))):
-            numeric = False
-        axes[name] = AxisInfo(name, factor, params, levels, default, numeric, unit)
+        axes[name] = AxisInfo(name, str(spec["factor"]), params, tuple(spec.get("levels") or ()))
     return axes
-
-
-def _noise_unit(modality) -> str:
-    return f"noise σ, {'vision/tactile' if modality == 'both' else modality}"
 
 
 def protocol_axes(runs: pd.DataFrame | None) -> dict[str, dict[str, AxisInfo]]:
@@ -513,14 +463,9 @@ def curve_points(cells: pd.DataFrame, axes: dict[str, dict[str, AxisInfo]]) -> p
 
 def _curve_row(protocol, task, method, mode, info: AxisInfo, side, x, x_clean, level, row) -> dict:
     get = (lambda k: getattr(row, k)) if not isinstance(row, pd.Series) else (lambda k: row[k])
-    variance = x * x if info.factor == "gaussian_noise" else float("nan")
-    if info.factor == "gaussian_noise" and info.params.get("modality") == "both":
-        sig = noise_sigmas(level, "both")
-        tick = f"{sig['vision']:g}/{sig['tactile']:g}"
-        variance_tick = f"{sig['vision'] ** 2:.3g}/{sig['tactile'] ** 2:.3g}"
-    else:
-        tick = f"{x:g}"
-        variance_tick = f"{x * x:.3g}" if info.factor == "gaussian_noise" else ""
+    variance = info.meaning.variance(level)
+    variance = float("nan") if variance is None else variance
+    tick, variance_tick = info.meaning.curve_ticks(level, x)
     return {"protocol": protocol, "task": task, "method": method, MODE: mode, "axis": info.name, "side": side,
             "unit": info.unit, "x": x, "distance": abs(x - x_clean), "variance": variance, "tick": tick,
             "variance_tick": variance_tick, "cell": get("cell"), "is_clean": get("cell") == CLEAN, "episodes": get("episodes"),

@@ -26,6 +26,7 @@ from typing import Callable
 
 import pandas as pd
 
+from m3l_eval.perturb import factor_meaning
 from m3l_eval.report import plots
 from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, analyse, sorted_methods
 from m3l_eval.report.build import _find_file, _Writer, learning_band_text, write_example_figures
@@ -37,7 +38,6 @@ from m3l_eval.report.render import fmt_p, fmt_rate
 
 FIG10_BASELINES = ("vision-mae", "e2e", "qi2023", "touch-mae", "m3l-vision", "privileged")
 FIG15_METHODS = ("m3l", "m3l-vision", "vision-mae")
-GENERALIZATION_FACTORS = ("camera_pose", "object_colour", "object_set", "door_placement")
 
 
 @dataclass
@@ -165,20 +165,26 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     return result
 
 
-INSERTION_TASKS = ("insertion_v1", "insertion")  # the paper's central task, newest version first
+def _insertion_versions() -> tuple[str, ...]:
+    """The paper's central task, its versions newest first (from the task registry)."""
+    from m3l_eval.envs import task_versions
+
+    return task_versions("insertion")
 
 
 def _insertion_task(curves) -> str:
-    """The insertion version the learning-curve figures draw: the newest with m3l curves (v0 when none has)."""
-    for task in INSERTION_TASKS:
+    """The insertion version the learning-curve figures draw: the newest with m3l curves (the oldest when none has)."""
+    versions = _insertion_versions()
+    for task in versions:
         if "m3l" in set(curves.loc[curves["task"] == task, "method"]):
             return task
-    return INSERTION_TASKS[-1]
+    return versions[-1]
 
 
 def _insertion_first(task: str) -> tuple:
     """Sort key: insertion's versions first (newest first), then the other tasks by name."""
-    return (INSERTION_TASKS.index(task) if task in INSERTION_TASKS else len(INSERTION_TASKS), task)
+    versions = _insertion_versions()
+    return (versions.index(task) if task in versions else len(versions), task)
 
 
 def _noise_panels(a, methods=("m3l", "e2e")) -> tuple[list, list | None]:
@@ -289,6 +295,22 @@ def _fig13(writer, policies, curve_dirs, render, made, skip):
     skip("fig13", f"no m3l checkpoint file found ({', '.join(candidates['source'].astype(str))})")
 
 
+def _axis_meaning(axes: dict, name: str):
+    """The factor of a cell's axis; an axis the stored protocol text does not define is read as the
+    factor of its own name (the shipped protocols name such axes after their factors)."""
+    return axes[name].meaning if name in axes else factor_meaning(name)
+
+
+def _is_generalization(factor) -> bool:
+    """Fig. 15's held-out conditions: a scene factor (camera pose, object colour or set, placement)."""
+    return factor.kind == "scene"
+
+
+def _holds_vision_constant(factor) -> bool:
+    """The constant-vision check's conditions: a factor that replaces the image and nothing else."""
+    return factor.replaces() == frozenset({"image"})
+
+
 def _fig15(writer, a, made, skip):
     if a is None:
         skip("fig15", "the store has no episodes")
@@ -301,7 +323,7 @@ def _fig15(writer, a, made, skip):
         levels = json.loads(r.cell)
         if r.cell == CLEAN:
             row_name = "in-domain"
-        elif all(axes.get(k) is not None and axes[k].factor in GENERALIZATION_FACTORS for k in levels):
+        elif all(k in axes and _is_generalization(axes[k].meaning) for k in levels):
             row_name = "generalization"
         else:
             continue
@@ -341,7 +363,7 @@ def _constant_vision(writer, a, made, skip):
     for r in a.cells.itertuples():
         axes = a.axes.get(r.protocol, {})
         levels = json.loads(r.cell)
-        is_cv = bool(levels) and all((axes[k].factor if k in axes else k) == "constant_vision" for k in levels)
+        is_cv = bool(levels) and all(_holds_vision_constant(_axis_meaning(axes, k)) for k in levels)
         if is_cv or r.cell == CLEAN:
             selected.append(r.Index)
     cells = a.cells.loc[selected]
@@ -358,7 +380,7 @@ def _constant_vision(writer, a, made, skip):
 def _constant_vision_task(writer, a, protocol, task, cells):
     cv_cells = cells[cells["cell"] != CLEAN]
     ran = set(cv_cells["method"])
-    cv_axes = [k for k, v in a.axes.get(protocol, {}).items() if v.factor == "constant_vision"]
+    cv_axes = [k for k, v in a.axes.get(protocol, {}).items() if _holds_vision_constant(v.meaning)]
     # Methods of this task the store holds without constant-vision cells (e.g. touch-only on the door).
     gaps = sorted_methods(set(a.cells.loc[a.cells["task"] == task, "method"]) - ran)
     data = one_kind(cells[cells["method"].isin(ran)], a.band_min_seeds)

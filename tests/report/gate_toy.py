@@ -44,7 +44,7 @@ class GateToyEnv(gym.Env):
 
 if "gate_toy" not in TASKS:
     register_task(TaskSpec(name="gate_toy", env_id="m3l_eval_tests/GateToy-v0", entry_point=f"{__name__}:GateToyEnv",
-                           max_episode_steps=30, description="test-only: reach the origin", camera_option=None))
+                           max_episode_steps=30, description="test-only: reach the origin", reset_roles={}))
 
 
 if "toy_offset" not in FACTORS:

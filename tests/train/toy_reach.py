@@ -35,4 +35,4 @@ class ToyReachEnv(gym.Env):
 if "toy_reach" not in TASKS:
     register_task(TaskSpec(name="toy_reach", env_id="m3l_eval_tests/ToyReach-v0",
                            entry_point=f"{__name__}:ToyReachEnv", max_episode_steps=50,
-                           description="test-only: reach the origin", camera_option=None))
+                           description="test-only: reach the origin", reset_roles={}))
