@@ -6,15 +6,15 @@ Bad input ends with one line on stderr saying what is wrong and how to mend it, 
 from __future__ import annotations
 
 import argparse
-import math
+import contextlib
 import os
 import sys
 
 from m3l_eval import __version__
+from m3l_eval.train import MAX_TRAIN_SEED
 
 EXIT_USAGE = 2
 MAX_SEED = 2 ** 63 - 1  # episode seeds go into the store's INTEGER columns
-MAX_TRAIN_SEED = 2 ** 32  # a training seed is scaled (x 100,003) into each rollout's reset seeds
 
 
 class UsageError(Exception):
@@ -41,8 +41,14 @@ def _method_names() -> str:
     return ", ".join(METHODS)
 
 
+def _factor_names() -> str:
+    from m3l_eval.perturb import FACTORS
+
+    return ", ".join(FACTORS)
+
+
 # Lists in help texts that come from a registry: a help text names the token, the formatter fills it in.
-_REGISTRY_LISTS = {"{methods}": _method_names}
+_REGISTRY_LISTS = {"{methods}": _method_names, "{factors}": _factor_names}
 
 
 class _HelpFormatter(argparse.HelpFormatter):
@@ -64,6 +70,15 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):  # one line instead of argparse's usage block
         raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+@contextlib.contextmanager
+def _usage_errors(*kinds):
+    """The library's errors of these kinds (its words for bad input) as the one-line usage error."""
+    try:
+        yield
+    except kinds as err:
+        raise UsageError(str(err)) from None
 
 
 def _cmd_envs(args) -> int:
@@ -119,165 +134,33 @@ def _cmd_expert(args) -> int:
 
 
 def _cmd_train(args) -> int:
-    from pathlib import Path
-
-    from m3l_eval.envs import UnknownTaskError, get_task
-    from m3l_eval.models import UnknownMethodError, get_method
-    from m3l_eval.train.checkpoint import CheckpointError
-    from m3l_eval.train.presets import PRESETS, preset
-
-    try:
-        task = get_task(args.task).name
-        get_method(args.method)
-    except (UnknownTaskError, UnknownMethodError) as err:
-        raise UsageError(str(err)) from None
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}; available: {', '.join(PRESETS)}")
-    if args.steps is not None and args.steps < 1:
-        raise UsageError(f"--steps must be positive, got {args.steps}")
-    if args.device not in ("auto", "cpu") and not args.device.startswith("cuda"):
-        raise UsageError(f"--device must be auto, cpu or cuda[:N], got {args.device!r}")
-    if not 0 <= args.seed < MAX_TRAIN_SEED:
-        raise UsageError(f"--seed must lie in [0, 2**32), got {args.seed}")
-    out = Path(args.out or f"policies/{task}-{args.method}-s{args.seed}.safetensors")
-    if out.suffix != ".safetensors":
-        raise UsageError(f"--out must end in .safetensors (checkpoints are safetensors files), got {out}")
-    if out.is_dir():
-        raise UsageError(f"--out {out} is a directory; give a checkpoint file path, e.g. {out / 'run.safetensors'}")
-    from m3l_eval.train.run_files import run_files_in_the_way
-
-    in_the_way = run_files_in_the_way(out, args.resume)
-    if in_the_way:
-        raise UsageError(in_the_way)
-    overrides = _config_overrides(args.set)
-    try:
-        cfg = preset(args.preset, task, args.method, total_steps=args.steps, **overrides)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"training config: {err}; mend the --set values") from None
-    preset_name, note = args.preset, None
-    if args.resume and out.is_file():
-        cfg, preset_name, note = _saved_train_config(out, cfg, args.steps, overrides, task, args.method, args.seed)
-    if cfg.problem():
-        raise UsageError(f"training config: {cfg.problem()}; mend the --set values")
-    method = get_method(args.method)
-    if cfg.readout not in method.readouts:
-        raise UsageError(f"--method {args.method} offers readout {', '.join(method.readouts)} only, "
-                         f"got readout={cfg.readout}; drop the --set readout value")
-    if cfg.stem_norm and not method.token_stems:
-        raise UsageError(f"stem_norm normalises the MAE encoder's stem tokens, which --method {args.method} does not "
-                         "have; drop --set stem_norm (the MAE methods and e2e take it)")
-    if not cfg.ppo_trains_encoder and not method.mae_loss:
-        raise UsageError(f"ppo_trains_encoder=false leaves --method {args.method}'s encoder untrained "
-                         "(no reconstruction loss); use it with an MAE method (m3l, m3l-vision, vision-mae, touch-mae)")
-    from m3l_eval.train.ppo import train
-    from m3l_eval.train.run_files import paths_for
-
     from m3l_eval.models.frozen import FrozenEncoderError
+    from m3l_eval.train import ppo
+    from m3l_eval.train.checkpoint import CheckpointError
+    from m3l_eval.train.config import ConfigError, prepare_run
 
-    if args.method == "frozen" and not args.encoder:
-        raise UsageError("--method frozen needs --encoder PATH (a local frozen-encoder file; nothing is downloaded)")
-    if note:
-        print(note, file=sys.stderr)
-    try:
-        path = train(task, args.method, args.seed, cfg, out, resume=args.resume, device=args.device,
-                     preset_name=preset_name, encoder_path=args.encoder)
-    except (CheckpointError, FrozenEncoderError) as err:
-        raise UsageError(str(err)) from None
+    with _usage_errors(ConfigError, CheckpointError):
+        run = prepare_run(args.task, args.method, args.seed, preset_name=args.preset, steps=args.steps, out=args.out,
+                          resume=args.resume, sets=args.set, device=args.device, encoder=args.encoder)
+    if run.note:
+        print(run.note, file=sys.stderr)
+    with _usage_errors(CheckpointError, FrozenEncoderError):
+        path = ppo.train(run.task, args.method, args.seed, run.cfg, run.out, resume=args.resume, device=args.device,
+                         preset_name=run.preset_name, encoder_path=args.encoder)
     print(f"wrote {path}")
-    best = paths_for(path)["best"]
-    if best.is_file():
-        from m3l_eval.train.checkpoint import read_metadata
-
-        picked = read_metadata(best)["selection"]
-        print(f"best evaluation: {best} ({picked['eval_success_rate']:.0%} of {picked['eval_episodes']} "
-              f"at step {picked['env_steps']:,})")
+    _print_best_evaluation(path)
     return 0
 
 
-def _config_overrides(pairs: list[str]) -> dict:
-    """`--set KEY=VALUE` pairs -> TrainConfig values of the field's type."""
-    from dataclasses import fields
-
-    from m3l_eval.train.presets import TrainConfig
-
-    known = [f.name for f in fields(TrainConfig) if f.name != "total_steps"]
-    defaults = TrainConfig()
-    out = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or key not in known:
-            raise UsageError(f"--set {pair!r}: expected KEY=VALUE with KEY one of "
-                             f"{', '.join(known)} (total steps: --steps)")
-        default = getattr(defaults, key)
-        problem = None
-        try:
-            if text.lower() == "none" and key == "mae_batch_size":
-                value = None
-            elif isinstance(default, bool):
-                if text.lower() not in ("true", "false"):
-                    raise ValueError
-                value = text.lower() == "true"
-            elif isinstance(default, tuple):
-                value = tuple(int(x) for x in text.strip("()[]").split(","))
-            elif isinstance(default, float):
-                value = float(text)
-                if not math.isfinite(value):
-                    problem = f"{key} must be a finite number, got {text}"
-            elif isinstance(default, str):
-                value = text
-            else:
-                value = int(text)
-        except ValueError:
-            raise UsageError(f"--set {pair!r}: {key} takes a value like {default!r}") from None
-        if problem:
-            raise UsageError(f"--set {pair!r}: {problem}")
-        out[key] = value
-    return out
-
-
-def _saved_train_config(out, current, steps, overrides: dict, task: str, method: str, seed: int):
-    """A resumed run keeps the hyper-parameters it started with, whatever the preset says today;
-    `--steps` may extend it and `--set` change a value on purpose, except one of the saved model's
-    (its sizes, readout, feature norm, initial log-std). Checks the run is this task's, method's and
-    seed's before anything starts. Returns the config, its preset and a note of the values that
-    differ from today's preset (to print once every check has passed)."""
-    from dataclasses import replace
-
-    from m3l_eval.train.checkpoint import CheckpointError, check_fits_task, load_agent
-    from m3l_eval.train.presets import MODEL_KEYS, TrainConfig
+def _print_best_evaluation(path) -> None:
+    from m3l_eval.train.checkpoint import read_metadata
     from m3l_eval.train.run_files import paths_for
 
-    try:  # the whole checkpoint (weights too) and the training state, before any worker starts
-        meta = load_agent(out)[1]
-        check_fits_task(out, meta)
-        if paths_for(out)["state"].is_file():
-            from m3l_eval.train.ppo import read_train_state
-
-            read_train_state(paths_for(out)["state"])
-    except CheckpointError as err:
-        raise UsageError(str(err)) from None
-    if meta["task"] != task:
-        raise UsageError(f"{out}: holds a run on task {meta['task']!r}, not {task!r}; resume it with --task "
-                         f"{meta['task']}, or pick another --out")
-    if (meta["method"], meta["training_seed"]) != (method, seed):
-        raise UsageError(f"{out}: holds {meta['method']} seed {meta['training_seed']}, not {method} seed {seed}; "
-                         "resume it with those, or pick another --out")
-    saved = meta["train_config"]
-    try:
-        cfg = TrainConfig.from_dict(saved)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"{out}: its saved train_config does not load ({err}); the file is damaged") from None
-    for key, value in overrides.items():
-        if key in MODEL_KEYS and value != getattr(cfg, key):
-            may = ", ".join(k for k in cfg.to_dict() if k not in MODEL_KEYS and k != "total_steps")
-            raise UsageError(f"--set {key}: a resumed run keeps its saved model ({key} {getattr(cfg, key)!r}), so "
-                             f"{key} cannot change on --resume; start a new run with another --out "
-                             f"(--resume may change: {may}; and --steps)")
-    cfg = replace(cfg, total_steps=steps if steps is not None else cfg.total_steps, **overrides)
-    changed = [f"{k} {v} (preset now {getattr(current, k)})" for k, v in cfg.to_dict().items()
-               if k != "total_steps" and v != getattr(current, k)]
-    note = f"resuming with the run's own config, not today's preset: {', '.join(changed)}" if changed else None
-    return cfg, saved.get("preset", "custom"), note
+    best = paths_for(path)["best"]
+    if best.is_file():
+        picked = read_metadata(best)["selection"]
+        print(f"best evaluation: {best} ({picked['eval_success_rate']:.0%} of {picked['eval_episodes']} "
+              f"at step {picked['env_steps']:,})")
 
 
 def _cmd_card(args) -> int:
@@ -345,15 +228,6 @@ SWEEPS = {  # command -> shipped protocol
 ALIASES = {"pen-colour": ["pen-color"]}
 
 
-def protocols_dir():
-    from pathlib import Path
-
-    import m3l_eval
-
-    shipped = Path(m3l_eval.__file__).resolve().parent.parent / "protocols"
-    return shipped if shipped.is_dir() else Path.cwd() / "protocols"
-
-
 def _check_episodes_arg(episodes: int) -> None:
     """--episodes, bounded before anything is allocated for it (10**12 is one line, not a MemoryError)."""
     from m3l_eval.evaluate.protocol import MAX_EPISODES
@@ -365,14 +239,16 @@ def _check_episodes_arg(episodes: int) -> None:
                          f"stores), got {episodes}; split a larger study over several runs")
 
 
-def _check_workers_arg(workers, backend: str) -> None:
-    """--workers, checked before the store or any worker is touched."""
+def _check_run_args(episodes, workers, backend: str, batch_size: int) -> None:
+    """--episodes, --workers and --batch-size, checked before the store or any worker is touched."""
     from m3l_eval.evaluate.executors import ExecutorError, check_workers
 
-    try:
+    if episodes is not None:
+        _check_episodes_arg(episodes)
+    with _usage_errors(ExecutorError):
         check_workers(workers, backend)
-    except ExecutorError as err:
-        raise UsageError(str(err)) from None
+    if batch_size < 1:
+        raise UsageError(f"--batch-size must be at least 1, got {batch_size}")
 
 
 def _stop_on_sigterm(command):
@@ -388,17 +264,6 @@ def _stop_on_sigterm(command):
             return command(args)
 
     return run
-
-
-def _read_protocol(path):
-    """load_protocol, with a file that exists but cannot be read as its one-line ProtocolError."""
-    from m3l_eval.evaluate import ProtocolError, load_protocol
-
-    try:
-        return load_protocol(path)
-    except OSError as err:
-        raise ProtocolError(f"{path}: cannot read the protocol file ({err.strerror or err}); make it readable "
-                            f"or give another .toml") from None
 
 
 def _check_out(path, kind: str = "report", flag: str = "--out", store=None):
@@ -442,84 +307,80 @@ def _policy_options(args):
 def _cmd_sweep(args) -> int:
     import shlex
 
-    import pandas as pd
     from tqdm import tqdm
 
-    from m3l_eval.envs import UnknownTaskError
-    from m3l_eval.evaluate import PolicyLoadError, ProtocolError, execute_sweep, expand_policy_args, plan_sweep
-    from m3l_eval.evaluate.sweep import resolve_policies
-    from m3l_eval.evaluate.executors import ExecutorError, make_executor
-    from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
-    from m3l_eval.evaluate.policies import PolicyRunError
-    from m3l_eval.report import format_cell_table, sweep_cells
-    from m3l_eval.store import ResultsStore, StoreError
+    from m3l_eval.evaluate import expand_policy_args, load_protocol
+    from m3l_eval.evaluate.protocol import shipped_protocols_dir
+    from m3l_eval.evaluate.sweep import run_sweep
 
-    path = args.protocol if args.command == "run" else str(protocols_dir() / SWEEPS[args.sweep])
-    if args.episodes is not None:
-        _check_episodes_arg(args.episodes)
-    _check_workers_arg(args.workers, args.backend)
-    if args.batch_size < 1:
-        raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
+    path = args.protocol if args.command == "run" else str(shipped_protocols_dir() / SWEEPS[args.sweep])
+    _check_run_args(args.episodes, args.workers, args.backend, args.batch_size)
     if args.out:
         _check_out(args.out)  # the folder's shape first, before any store is opened
         _check_out(args.out, store=_sweep_store_ref(args.store))
-    try:
-        protocol = _read_protocol(path)
+    with _sweep_errors(args.store):
+        protocol = load_protocol(path)
         if args.episodes is not None:
             protocol = protocol.with_episodes(args.episodes)
-        refs = expand_policy_args(args.policy)
-        options = _policy_options(args)
-        # The policies first: a sweep refused for one of them creates no store and writes nothing.
-        resolved = resolve_policies(protocol, refs, task=args.task, options=options)
-        store = ResultsStore(args.store)
-        plan = plan_sweep(protocol, refs, store, task=args.task, deterministic=not args.stochastic,
-                          batch_size=args.batch_size, options=options,
-                          allow_provenance_change=args.allow_provenance_change, resolved=resolved)
-        executor = make_executor(args.backend, args.workers, args.address)
+        refs, options = expand_policy_args(args.policy), _policy_options(args)
+        run = run_sweep(protocol, refs, args.store, task=args.task, deterministic=not args.stochastic,
+                        batch_size=args.batch_size, options=options,
+                        allow_provenance_change=args.allow_provenance_change, backend=args.backend,
+                        workers=args.workers, address=args.address,
+                        on_plan=lambda plan, store: _say_resuming(plan, args.store),
+                        progress=lambda todo: tqdm(total=todo, unit="ep", desc=protocol.name,
+                                                   disable=args.quiet or todo == 0),
+                        command=shlex.join(["m3l-eval", *sys.argv[1:]]))
+    try:
+        _print_sweep(run, args.store, args.out)
+    finally:
+        run.close()
+    return 0
+
+
+@contextlib.contextmanager
+def _sweep_errors(store_path):
+    """A sweep's bad input as its one line: the library's words, with the way on where there is one."""
+    from m3l_eval.envs import UnknownTaskError
+    from m3l_eval.evaluate import PolicyLoadError, ProtocolError
+    from m3l_eval.evaluate.executors import ExecutorError
+    from m3l_eval.evaluate.policies import PolicyRunError
+    from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
+    from m3l_eval.store import StoreError
+
+    try:
+        yield
     except ProvenanceMismatchError as err:
         raise UsageError(f"{err}, or pass --allow-provenance-change to mix them on purpose") from None
+    except PolicyRunError as err:  # a user's policy failed; the chunks finished before it are stored
+        raise UsageError(f"{err}; the episodes finished before it are stored in {store_path}") from None
     except (ProtocolError, PolicyLoadError, StoreError, ExecutorError, UnknownTaskError) as err:
         raise UsageError(str(err)) from None
-    todo = plan.total_episodes - plan.skipped_episodes
-    if plan.skipped_episodes:
-        print(f"resuming: {plan.skipped_episodes} of {plan.total_episodes} episodes already in {args.store}")
-    try:
-        with tqdm(total=todo, unit="ep", desc=protocol.name, disable=args.quiet or todo == 0) as bar:
-            written = execute_sweep(plan, store, executor, progress=bar,
-                                    command=shlex.join(["m3l-eval", *sys.argv[1:]]))
-    except ProtocolError as err:  # the store changed under the plan (another sweep wrote the protocol)
-        raise UsageError(str(err)) from None
-    except PolicyRunError as err:  # a user's policy failed; the chunks finished before it are stored
-        raise UsageError(f"{err}; the episodes finished before it are stored in {args.store}") from None
-    except StoreError as err:  # a full disk or a damaged file mid-sweep: the chunks before it are stored
-        raise UsageError(str(err)) from None
-    finally:
-        executor.close()
-    episodes = store.episodes(protocol.name)
-    # Only the cells this run planned for each policy: none of an axis or level since removed from the
-    # file, nor of a modality the policy does not read.
-    planned = {(digest, cell) for digest, cells in plan.cells.items() for cell in cells}
-    in_plan = [(d, c) in planned for d, c in zip(episodes["policy_digest"], episodes["cell"])]
-    episodes = episodes[pd.Series(in_plan, index=episodes.index, dtype=bool)
-                        & episodes["episode_seed"].isin(protocol.seeds)
-                        & (episodes["deterministic"] == (not args.stochastic))]
-    table = sweep_cells(episodes, store.runs())
-    print(format_cell_table(table))
-    print(f"episodes stored in {args.store}: {written} new, {plan.skipped_episodes} already there "
-          f"({len(episodes)} in this table; report them with m3l-eval report --store {args.store} --out DIR)")
-    if args.out:
-        from pathlib import Path
 
-        out = Path(args.out)
-        stored = (f"; the episodes are stored in {args.store}: write the report with "
-                  f"m3l-eval report --store {args.store} --out DIR")
-        if not episodes.empty:
-            # success.csv: the sweep's own cells (this run's policies, seeds and mode) beside the report's.
-            _write_report(store, episodes, out, title=f"{protocol.name}: m3l-eval report", source=str(args.store),
-                          mend=stored, extra_csv={"success.csv": table})
-            print(f"wrote {out / 'success.csv'}")
-    store.close()
-    return 0
+
+def _say_resuming(plan, store_path) -> None:
+    if plan.skipped_episodes:
+        print(f"resuming: {plan.skipped_episodes} of {plan.total_episodes} episodes already in {store_path}")
+
+
+def _print_sweep(run, store_path, out) -> None:
+    """A sweep's cells and where its episodes are stored; with --out, its report beside them."""
+    from pathlib import Path
+
+    from m3l_eval.report import format_cell_table, sweep_cells
+
+    episodes = run.episodes
+    table = sweep_cells(episodes, run.store.runs())
+    print(format_cell_table(table))
+    print(f"episodes stored in {store_path}: {run.written} new, {run.plan.skipped_episodes} already there "
+          f"({len(episodes)} in this table; report them with m3l-eval report --store {store_path} --out DIR)")
+    if out and not episodes.empty:
+        stored = (f"; the episodes are stored in {store_path}: write the report with "
+                  f"m3l-eval report --store {store_path} --out DIR")
+        # success.csv: the sweep's own cells (this run's policies, seeds and mode) beside the report's.
+        _write_report(run.store, episodes, Path(out), title=f"{run.plan.protocol.name}: m3l-eval report",
+                      source=str(store_path), mend=stored, extra_csv={"success.csv": table})
+        print(f"wrote {Path(out) / 'success.csv'}")
 
 
 # ---- reports, paper figures, the CI gate, planning -----------------------------------------------------
@@ -574,12 +435,11 @@ def _protocol_name(value: str) -> str:
 
     path = Path(value)
     if value.endswith(".toml"):
-        from m3l_eval.evaluate import ProtocolError
+        from m3l_eval.evaluate import ProtocolError, load_protocol
+        from m3l_eval.evaluate.protocol import shipped_protocols_dir
 
-        try:
-            return _read_protocol(path if path.is_file() else protocols_dir() / path.name).name
-        except ProtocolError as err:
-            raise UsageError(str(err)) from None
+        with _usage_errors(ProtocolError):
+            return load_protocol(path if path.is_file() else shipped_protocols_dir() / path.name).name
     return value
 
 
@@ -601,29 +461,7 @@ def _cmd_report(args) -> int:
         from m3l_eval.report.folders import store_ref
 
         _check_out(args.out, store=store_ref(store))
-        episodes = store.episodes()
-        if episodes.empty:
-            raise UsageError(f"{args.store} holds no episodes; run a sweep into it first")
-        if args.protocol:
-            names = [_protocol_name(p) for p in args.protocol]
-            unknown = sorted(set(names) - set(episodes["protocol"]))
-            if unknown:
-                raise UsageError(f"{args.store} has no episodes of protocol(s) {', '.join(unknown)}; it holds: "
-                                 f"{', '.join(sorted(episodes['protocol'].unique()))}")
-            episodes = episodes[episodes["protocol"].isin(names)]
-        if args.task:
-            from m3l_eval.envs import UnknownTaskError, get_task
-
-            try:
-                tasks = [get_task(t).name for t in args.task]
-            except UnknownTaskError as err:
-                raise UsageError(str(err)) from None
-            missing = sorted(set(tasks) - set(episodes["task"]))
-            if missing:
-                raise UsageError(f"{args.store} has no episodes of task(s) {', '.join(missing)}"
-                                 f"{' in the chosen protocol(s)' if args.protocol else ''}; it holds: "
-                                 f"{', '.join(sorted(episodes['task'].unique()))}")
-            episodes = episodes[episodes["task"].isin(tasks)]
+        episodes = _report_episodes(store.episodes(), args)
         _warn_mixed_definitions(store, episodes, args.store)
         _write_report(store, episodes, Path(args.out), title=args.title or f"m3l-eval report: {Path(args.out).name}",
                       source=str(args.store), level=args.level, alpha=args.alpha, break_threshold=args.break_threshold,
@@ -632,6 +470,31 @@ def _cmd_report(args) -> int:
     finally:
         store.close()
     return 0
+
+
+def _report_episodes(episodes, args):
+    """The store's episodes of the --protocol and --task chosen; one line for any the store lacks."""
+    if episodes.empty:
+        raise UsageError(f"{args.store} holds no episodes; run a sweep into it first")
+    if args.protocol:
+        names = [_protocol_name(p) for p in args.protocol]
+        unknown = sorted(set(names) - set(episodes["protocol"]))
+        if unknown:
+            raise UsageError(f"{args.store} has no episodes of protocol(s) {', '.join(unknown)}; it holds: "
+                             f"{', '.join(sorted(episodes['protocol'].unique()))}")
+        episodes = episodes[episodes["protocol"].isin(names)]
+    if args.task:
+        from m3l_eval.envs import UnknownTaskError, get_task
+
+        with _usage_errors(UnknownTaskError):
+            tasks = [get_task(t).name for t in args.task]
+        missing = sorted(set(tasks) - set(episodes["task"]))
+        if missing:
+            raise UsageError(f"{args.store} has no episodes of task(s) {', '.join(missing)}"
+                             f"{' in the chosen protocol(s)' if args.protocol else ''}; it holds: "
+                             f"{', '.join(sorted(episodes['task'].unique()))}")
+        episodes = episodes[episodes["task"].isin(tasks)]
+    return episodes
 
 
 def _warn_mixed_definitions(store, episodes, where) -> None:
@@ -703,110 +566,16 @@ def _cmd_figures(args) -> int:
     return 0
 
 
-def _resolve_protocol_path(value: str):
-    from pathlib import Path
-
-    path = Path(value)
-    if path.is_file():
-        return path
-    shipped = protocols_dir() / path.name
-    return shipped if shipped.is_file() else path
-
-
 @_stop_on_sigterm
 def _cmd_regress(args) -> int:
-    import shlex
+    from m3l_eval.report.gate import GateInputError
+    from m3l_eval.report.gate_run import regress
 
-    from m3l_eval.evaluate import PolicyLoadError, ProtocolError, expand_policy_args
-    from m3l_eval.report import gate
-
-    _check_workers_arg(args.workers, "local")
-    if args.batch_size < 1:
-        raise UsageError(f"--batch-size must be at least 1, got {args.batch_size}")
-    baseline = None
-    try:
-        baseline = gate.load_baseline(args.baseline)
-    except gate.GateInputError as err:
-        if not args.update:
-            raise UsageError(str(err)) from None
-    if not args.update:
-        for flag in ("policy", "margin", "alpha"):
-            if getattr(args, flag) is not None:
-                raise UsageError(f"--{flag} only applies with --update (the baseline fixes it for a check)")
-    else:  # the file --update writes, checked before the protocol runs
-        from m3l_eval.report.folders import OutputError, check_output_file
-
-        try:
-            check_output_file(args.baseline, "--baseline")
-        except OutputError as err:
-            raise UsageError(str(err)) from None
-    protocol_arg = args.protocol or (baseline or {}).get("protocol")
-    if protocol_arg is None:
-        raise UsageError("no protocol: pass --protocol PATH (the baseline names none)")
-    refs_arg = args.policy or [p["ref"] for p in (baseline or {}).get("policies", [])]
-    if not refs_arg:
-        raise UsageError("no policies: pass --policy REF with --update (e.g. --policy expert)")
-    margin = args.margin if args.margin is not None else (baseline or {}).get("margin", gate.DEFAULT_MARGIN)
-    alpha = args.alpha if args.alpha is not None else (baseline or {}).get("alpha", gate.DEFAULT_ALPHA)
-    try:
-        gate.check_margin_alpha(margin, alpha)
-        protocol = _read_protocol(_resolve_protocol_path(protocol_arg))
-        refs = expand_policy_args(refs_arg)
-    except (gate.GateInputError, ProtocolError, PolicyLoadError) as err:
-        raise UsageError(str(err)) from None
-    if baseline is not None and not args.update and protocol.digest != baseline["protocol_digest"]:
-        raise UsageError(f"protocol {protocol_arg} changed since the baseline was written (digest "
-                         f"{protocol.digest[:12]} vs {baseline['protocol_digest'][:12]}); rerun with --update to accept")
-    command = shlex.join(["m3l-eval", "regress", "--baseline", str(args.baseline), "--protocol", str(protocol_arg),
-                          *(["--update"] if args.update else []),
-                          *[x for ref in refs_arg for x in ("--policy", ref)]])
-    try:
-        run = gate.run_gate(protocol, refs, protocol_arg=str(protocol_arg), store_path=args.store,
-                            workers=args.workers, batch_size=args.batch_size, command=command,
-                            refuse_inapplicable=args.update, allow_provenance_change=args.allow_provenance_change)
-    except gate.GateInputError as err:
-        raise UsageError(str(err)) from None
-    if args.update:
-        try:
-            new = gate.make_baseline(run.outcomes, run.policies, protocol_path=str(protocol_arg),
-                                     protocol_name=protocol.name, protocol_digest=protocol.digest, margin=float(margin),
-                                     alpha=float(alpha), command=command, environment=gate.environment(),
-                                     counts=run.counts)
-            gate.write_baseline(args.baseline, new)
-        except OSError as err:
-            raise UsageError(f"cannot write the baseline {args.baseline} ({err.strerror or err}); give a --baseline "
-                             f"you can write") from None
-        for cell in new["cells"]:
-            print(f"{cell['policy']}  {cell['task']}  {cell['condition']}: {cell['successes']}/{cell['trials']} "
-                  f"({cell['rate']:.0%})")
-        print("\n".join(gate.power_lines(new)))
-        print(f"wrote baseline {args.baseline} ({len(new['cells'])} cells, {sum(c['trials'] for c in new['cells'])} "
-              f"episodes, margin {margin:g}, alpha {alpha:g}; the run took {run.seconds:.0f} s)")
-        return 0
-    for entry in baseline["policies"]:
-        now = run.digest_of_ref.get(entry["ref"])
-        if now is not None and entry.get("digest") not in (None, now):
-            print(f"note: {entry['ref']} changed since the baseline (digest {str(entry['digest'])[:12]} -> {now[:12]})")
-    for line in gate.environment_notes(baseline):
-        print(line)
-    try:
-        table = gate.gate_table(baseline, run.outcomes)
-    except gate.GateInputError as err:
-        raise UsageError(str(err)) from None
-    print(gate.gate_header(baseline, protocol.name, str(protocol_arg), str(args.baseline), len(table)))
-    print(gate.format_gate_table(table))
-    if gate.is_paired(baseline):
-        print(gate.identical_line(table))
-    print("\n".join(gate.power_lines(baseline)))
-    failed = table[table["verdict"] == "fail"]
-    tally = table["verdict"].value_counts()
-    summary = ", ".join(f"{tally.get(v, 0)} {v}" for v in ("pass", "inconclusive", "fail"))
-    print(f"ran {int(table['trials'].sum())} episodes in {run.seconds:.0f} s")
-    if len(failed):
-        print(f"result: FAIL ({summary}): regressed: " + "; ".join(f"{r.policy} {r.condition}" for r in failed.itertuples()))
-        return 1
-    print(f"result: ok ({summary})")
-    return 0
+    _check_run_args(None, args.workers, "local", args.batch_size)
+    with _usage_errors(GateInputError):
+        return regress(args.baseline, out=print, protocol=args.protocol, policies=args.policy, update=args.update,
+                       margin=args.margin, alpha=args.alpha, store_path=args.store, workers=args.workers,
+                       batch_size=args.batch_size, allow_provenance_change=args.allow_provenance_change)
 
 
 def _cmd_plan(args) -> int:
@@ -975,7 +744,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sweep_options(sweep)
         sweep.set_defaults(func=_cmd_sweep, sweep=command)
     run = sub.add_parser("run", help="run a protocol file")
-    run.add_argument("protocol", help="path to a protocol .toml")
+    run.add_argument("protocol", help="path to a protocol .toml; its axes vary the factors {factors}")
     _add_sweep_options(run)
     run.set_defaults(func=_cmd_sweep, sweep=None)
     _add_report_commands(sub)

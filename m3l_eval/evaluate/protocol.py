@@ -164,8 +164,32 @@ def _check_name(name: str, what: str, where: str) -> None:
         raise _err(where, f"{what} {shown} is {len(name)} characters long; keep it to {MAX_NAME_CHARS}")
 
 
+def shipped_protocols_dir() -> Path:
+    """The protocols/ folder shipped beside the package (else ./protocols)."""
+    shipped = Path(__file__).resolve().parents[2] / "protocols"
+    return shipped if shipped.is_dir() else Path.cwd() / "protocols"
+
+
+def find_protocol(value) -> Path:
+    """A protocol file named by path, else the shipped protocol of that file name, else the path as given
+    (which load_protocol then reports missing)."""
+    path = Path(value)
+    if path.is_file():
+        return path
+    shipped = shipped_protocols_dir() / path.name
+    return shipped if shipped.is_file() else path
+
+
 def load_protocol(path) -> Protocol:
-    path = Path(path)
+    """Load and check a protocol file; a file that exists but cannot be read is a ProtocolError too."""
+    try:
+        return _load_protocol(Path(path))
+    except OSError as err:  # the line names the path as given
+        raise ProtocolError(f"{path}: cannot read the protocol file ({err.strerror or err}); make it readable "
+                            f"or give another .toml") from None
+
+
+def _load_protocol(path: Path) -> Protocol:
     if not path.is_file():
         raise ProtocolError(f"{path}: no such protocol file; give a path to a .toml file (see protocols/)")
     text = path.read_bytes()

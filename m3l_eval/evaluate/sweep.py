@@ -13,11 +13,14 @@ from a fresh run's in the last bits (~1e-10 relative; success and length matched
 
 from __future__ import annotations
 
+import os
 import sys
 import time
-from contextlib import closing
+from contextlib import closing, nullcontext
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, ContextManager
+
+import pandas as pd
 
 from m3l_eval.envs import get_task
 from m3l_eval.evaluate.definitions import OBSERVATION_ORDER, definition_conflict
@@ -214,23 +217,77 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
     return written
 
 
-def run_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore, *, executor=None,
-              deterministic: bool = True, batch_size: int = DEFAULT_BATCH, log: Callable[[str], None] = _stderr,
-              options: PolicyOptions | None = None, command: str = "") -> tuple[SweepPlan, int]:
-    """Plan and run a protocol for `policy_refs` into `store` (the episode path of every evaluation:
-    protocol -> cells -> episodes -> store); `executor` defaults to this process. Returns the plan and
-    the number of episodes it stored."""
-    from m3l_eval.evaluate.executors import LocalExecutor
+@dataclass
+class SweepRun:
+    """A finished sweep: its plan, the episodes it stored, and the plan's episodes as the store holds
+    them (this run's and earlier runs' alike)."""
 
-    plan = plan_sweep(protocol, policy_refs, store, deterministic=deterministic, batch_size=batch_size, log=log,
-                      options=options)
-    own = executor is None
-    executor = LocalExecutor(1) if own else executor
+    plan: SweepPlan
+    written: int
+    episodes: pd.DataFrame  # the planned cells of the plan's policies, the protocol's seeds, this mode
+    store: ResultsStore
+    owns_store: bool = False  # opened from a path by run_sweep: close() closes it
+
+    def close(self) -> None:
+        if self.owns_store:
+            self.store.close()
+
+
+def run_sweep(protocol: Protocol, policy_refs: list[str], store: ResultsStore | str | os.PathLike, *,
+              task: str | None = None, deterministic: bool = True, batch_size: int = DEFAULT_BATCH,
+              options: PolicyOptions | None = None, allow_provenance_change: bool = False, executor=None,
+              backend: str = "local", workers: int | None = 1, address: str | None = None,
+              log: Callable[[str], None] = _stderr, on_plan: Callable[[SweepPlan, ResultsStore], None] | None = None,
+              progress: Callable[[int], ContextManager] | None = None, command: str = "") -> SweepRun:
+    """The episode path of every evaluation (protocol -> cells -> episodes -> store): resolve the
+    policies, plan, make the executor, run, and read back the plan's episodes.
+
+    `store`: an open store, or a path, opened only once every policy is resolved (a sweep refused for
+    one of them creates no store); the caller calls `close()` on the result. `executor`: one to run on
+    (left open), else one made from `backend`, `workers` (None: all cores) and `address`, closed at the
+    end. `on_plan(plan, store)` runs once the plan is made and before any episode, and may refuse it by
+    raising; `progress(episodes to run)` gives a context manager whose value has `update(n)` (a bar).
+    The libraries' own errors pass through: ProtocolError (and ProvenanceMismatchError),
+    PolicyLoadError, StoreError, ExecutorError, UnknownTaskError, PolicyRunError."""
+    from m3l_eval.evaluate.executors import make_executor
+
+    options = options or PolicyOptions()
+    opened = not isinstance(store, ResultsStore)
+    resolved = resolve_policies(protocol, policy_refs, task=task, log=log, options=options) if opened else None
+    if opened:
+        store = ResultsStore(store)
+    own_executor = executor is None
     try:
-        return plan, execute_sweep(plan, store, executor, command=command)
-    finally:
-        if own:
-            executor.close()
+        plan = plan_sweep(protocol, policy_refs, store, task=task, deterministic=deterministic, batch_size=batch_size,
+                          log=log, options=options, allow_provenance_change=allow_provenance_change,
+                          resolved=resolved)
+        executor = make_executor(backend, workers, address) if own_executor else executor
+        try:
+            if on_plan is not None:
+                on_plan(plan, store)
+            todo = plan.total_episodes - plan.skipped_episodes
+            with (progress(todo) if progress is not None else nullcontext()) as bar:
+                written = execute_sweep(plan, store, executor, progress=bar, command=command)
+        finally:
+            if own_executor:
+                executor.close()
+        return SweepRun(plan, written, plan_episodes(plan, store, deterministic), store, opened)
+    except BaseException:
+        if opened:
+            store.close()
+        raise
+
+
+def plan_episodes(plan: SweepPlan, store: ResultsStore, deterministic: bool = True) -> pd.DataFrame:
+    """The stored episodes of `plan`: its policies' planned cells only (none of an axis or level since
+    removed from the protocol, nor of a modality the policy does not read), its seeds, its mode."""
+    protocol = plan.protocol
+    episodes = store.episodes(protocol.name)
+    planned = {(digest, cell) for digest, cells in plan.cells.items() for cell in cells}
+    in_plan = [(d, c) in planned for d, c in zip(episodes["policy_digest"], episodes["cell"])]
+    return episodes[pd.Series(in_plan, index=episodes.index, dtype=bool)
+                    & episodes["episode_seed"].isin(protocol.seeds)
+                    & (episodes["deterministic"] == deterministic)]
 
 
 class _DefinitionGuard:

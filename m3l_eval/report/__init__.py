@@ -8,6 +8,7 @@
 * :mod:`.build` - the report folder (README.md, index.html, CSV/LaTeX tables, PNG/PDF figures).
 * :mod:`.paper` - the M3L appendix figures (``m3l-eval figures``).
 * :mod:`.gate` - the CI regression gate's baselines and verdicts (``m3l-eval regress``).
+* :mod:`.gate_run` - ``m3l-eval regress`` as one call: inputs resolved, the gate run, its lines.
 * :mod:`.plan` - ``m3l-eval plan``.
 * :mod:`.folders` - which output folders and files may be written (checked before any work), and
   the markers that record which store a folder was drawn from.

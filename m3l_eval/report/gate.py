@@ -632,64 +632,42 @@ def run_gate(protocol, refs: list[str], *, protocol_arg: str, store_path=None, w
              batch_size: int = 8, command: str = "", refuse_inapplicable: bool = False,
              allow_provenance_change: bool = False, log: Callable[[str], None] = _stderr) -> GateRun:
     """Run `protocol` on `refs` (deterministic actions, the protocol's seeds) in `store_path` or a
-    temporary store and collect each cell's episodes. With `refuse_inapplicable` (``--update``), a
-    cell whose factor cannot act on its policy is refused before anything runs."""
+    temporary store, by the sweep's own path (:func:`m3l_eval.evaluate.sweep.run_sweep`), and collect
+    each cell's episodes. With `refuse_inapplicable` (``--update``), a cell whose factor cannot act on
+    its policy is refused before anything runs."""
     from m3l_eval.envs import UnknownTaskError
-    from m3l_eval.evaluate import PolicyLoadError, ProtocolError, execute_sweep, plan_sweep
-    from m3l_eval.evaluate.executors import ExecutorError, make_executor
+    from m3l_eval.evaluate import PolicyLoadError, ProtocolError
+    from m3l_eval.evaluate.executors import ExecutorError
+    from m3l_eval.evaluate.policies import PolicyRunError
     from m3l_eval.evaluate.resume_checks import ProvenanceMismatchError
-    from m3l_eval.store import ResultsStore, StoreError
+    from m3l_eval.evaluate.sweep import run_sweep
+    from m3l_eval.store import StoreError
 
-    try:
-        from m3l_eval.evaluate.policies import PolicyRunError
-    except ImportError:  # pragma: no cover - older evaluation engine
-        PolicyRunError = RuntimeError  # noqa: N806
+    notes: list[str] = []
+
+    def accept(plan, store) -> None:  # the plan's notes are said only once no cell is refused
+        if refuse_inapplicable:
+            check_cells_act(protocol, protocol_arg, {ref: tuple(store.policy_metadata(p.digest).get("obs_keys") or ())
+                                                     for ref, p in zip(refs, plan.policies)})
+        for line in notes:
+            log(line)
 
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="m3l-gate-") as tmp:
-        path = Path(store_path) if store_path else Path(tmp) / "gate.sqlite"
-        store = None
         try:
-            store = ResultsStore(path)
-            notes: list[str] = []
-            plan = plan_sweep(protocol, refs, store, deterministic=True, batch_size=batch_size, log=notes.append,
-                              allow_provenance_change=allow_provenance_change)
-            if refuse_inapplicable:
-                check_cells_act(protocol, protocol_arg,
-                                {ref: tuple(store.policy_metadata(p.digest).get("obs_keys") or ())
-                                 for ref, p in zip(refs, plan.policies)})
-            for line in notes:
-                log(line)
-            executor = make_executor("local", workers)
+            run = run_sweep(protocol, refs, Path(store_path) if store_path else Path(tmp) / "gate.sqlite",
+                            deterministic=True, batch_size=batch_size, allow_provenance_change=allow_provenance_change,
+                            workers=workers, log=notes.append, on_plan=accept, command=command)
         except ProvenanceMismatchError as err:
-            _close(store)
             raise GateInputError(f"{err}, or pass --allow-provenance-change to resume onto them anyway") from None
-        except (ProtocolError, PolicyLoadError, StoreError, ExecutorError, UnknownTaskError) as err:
-            _close(store)
-            raise GateInputError(str(err)) from None
-        except GateInputError:
-            _close(store)
-            raise
-        try:
-            execute_sweep(plan, store, executor, command=command)
-        except ProtocolError as err:
-            raise GateInputError(str(err)) from None
         except PolicyRunError as err:
             raise GateInputError(f"{err}; no baseline was written or tested") from None
-        finally:
-            executor.close()
-            episodes = store.episodes(protocol.name)
-            store.close()
-    digests = {p.digest for p in plan.policies}
-    episodes = episodes[episodes["policy_digest"].isin(digests) & episodes["episode_seed"].isin(protocol.seeds)
-                        & episodes["deterministic"]]
+        except (ProtocolError, PolicyLoadError, StoreError, ExecutorError, UnknownTaskError) as err:
+            raise GateInputError(str(err)) from None
+        run.close()
+    episodes, plan = run.episodes, run.plan
     digest_of_ref = {ref: p.digest for ref, p in zip(refs, plan.policies)}
     policies = [{"ref": ref, "task": p.task, "method": p.method, "training_seed": p.training_seed, "digest": p.digest}
                 for ref, p in zip(refs, plan.policies)]
     return GateRun(outcomes_by_cell(episodes, digest_of_ref), policies, digest_of_ref,
                    time.perf_counter() - started, counts_by_cell(episodes, digest_of_ref))
-
-
-def _close(store) -> None:
-    if store is not None and store.db is not None:
-        store.close()

@@ -67,8 +67,8 @@ def evaluate_in_domain(checkpoint, episodes: int = 100, batch: int = 25, determi
     refs = [str(checkpoint)] + (["random"] if random_high is None else [])
     with tempfile.TemporaryDirectory(prefix="m3l-card-") as tmp, ResultsStore(Path(tmp) / "card.sqlite") as store:
         try:
-            plan, _ = run_sweep(protocol, refs, store, deterministic=deterministic, batch_size=batch,
-                                log=lambda line: None)
+            plan = run_sweep(protocol, refs, store, deterministic=deterministic, batch_size=batch,
+                             log=lambda line: None).plan
         except (PolicyLoadError, ProtocolError) as err:  # the checkpoint's weights do not load or fit its task
             raise CheckpointError(str(err)) from None
         episodes_frame = store.episodes(protocol.name)
