@@ -48,9 +48,9 @@ def _target(oracle: str, t: int, hole: np.ndarray, error: np.ndarray, low_z: flo
 
 
 def run_oracle(oracle: str, task: str = "insertion_v1", episodes: int = 30, first_seed: int = 0,
-               std: float = GAUSS_STD) -> list[bool]:
+               std=GAUSS_STD) -> list[bool]:
     """Per episode (seeds first_seed, first_seed + 1, ...): did the oracle insert the peg? `std`: the
-    Gaussian policies' action noise."""
+    Gaussian policies' action noise, one number or one per action dimension."""
     env = gym.make(get_task(task).env_id, obs_keys=("state",))
     u = env.unwrapped
     rng = np.random.default_rng(0)  # the noisy and Gaussian oracles' draws, the same for every version
@@ -66,7 +66,7 @@ def run_oracle(oracle: str, task: str = "insertion_v1", episodes: int = 30, firs
             elif oracle in ("Gaussian policy over the hole", "blind Gaussian policy"):
                 xy = hole if oracle == "Gaussian policy over the hole" else MIDDLE_XY
                 mean = u.action_for_target(np.array([xy[0], xy[1], u.workspace_low[2]]))
-                action = mean + rng.normal(0.0, std, 3).astype(np.float32)
+                action = mean + rng.normal(0.0, np.asarray(std, dtype=float), 3).astype(np.float32)
             else:
                 action = u.action_for_target(_target(oracle, t, hole, error, u.workspace_low[2]))
             _, _, terminated, truncated, info = env.step(action)

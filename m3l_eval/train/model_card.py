@@ -21,7 +21,23 @@ from m3l_eval.train.checkpoint import file_digest, read_metadata
 from m3l_eval.train.run_files import STATE, SUFFIX, paths_for
 
 CARD_FIRST_SEED = 2_000_000  # in-domain test seeds: used by neither training resets nor its evaluations
-AIM = {"insertion": 0.7, "insertion_v1": 0.7}
+AIM = {"insertion": 0.7, "insertion_v1": 0.7}  # issue #20's aim, by the paper's measure: sampled actions
+
+
+def _insertion_blind_floor(task: str, episodes: int, std) -> tuple[int, int]:
+    """Successes of a policy that does not look (pressed down over the middle of the hole's range) on
+    the card's seeds: with its mean action, and sampling with `std` per action dimension. On insertion
+    the action noise alone finds the hole often (docs/design-notes.md, "Session 13"), so a sampled
+    success rate is read against this, not against random."""
+    from m3l_eval.envs.insertion_oracles import run_oracle
+
+    blind = "blind Gaussian policy"
+    return (sum(run_oracle(blind, task, episodes, CARD_FIRST_SEED, std=0.0)),
+            sum(run_oracle(blind, task, episodes, CARD_FIRST_SEED, std=std)))
+
+
+# Tasks where a policy blind to its observation succeeds often: task -> its floor on the card's seeds.
+BLIND_FLOORS = {"insertion": _insertion_blind_floor, "insertion_v1": _insertion_blind_floor}
 
 
 @dataclass(frozen=True)
@@ -145,6 +161,30 @@ def _config_summary(cfg: dict) -> str:
     return ", ".join(f"{k} {cfg[k]}" for k in keys if k in cfg)
 
 
+def _blind_floor(checkpoint, task: str, result: CardResult, sampled: CardResult) -> tuple[list[str], list[str]]:
+    """The card's rows and verdict lines for a task with a blind floor (none for other tasks): a
+    policy that ignores its observation, with the mean action and sampling with this policy's own std."""
+    if task not in BLIND_FLOORS:
+        return [], []
+    from m3l_eval.stats import wilson_interval
+    from m3l_eval.train.checkpoint import load_agent
+
+    std = load_agent(checkpoint)[0].actor_logstd.detach().exp().numpy().astype(float)
+    mean_wins, sampled_wins = BLIND_FLOORS[task](task, result.episodes, std)
+    n = result.episodes
+    rows, verdict = [], []
+    for what, wins, mine in (("mean action", mean_wins, result), ("sampled with this policy's std "
+                             f"({', '.join(f'{s:.2f}' for s in std)})", sampled_wins, sampled)):
+        ci = wilson_interval(wins, n, level=0.95)
+        rows.append(f"| blind policy, same seeds, {what} | {wins / n:.1%} ({wins}/{n}; 95 % Wilson "
+                    f"[{ci.low:.1%}, {ci.high:.1%}]) |")
+        if mine.low <= ci.high:
+            verdict.append(f"**Not clearly above the blind floor** with the {what.split(' (')[0]}: its lower bound "
+                           f"({mine.low:.1%}) does not clear the upper bound of a policy that does not look "
+                           f"({ci.high:.1%}).")
+    return rows, verdict
+
+
 def write_model_card(checkpoint, episodes: int = 100, command: str | None = None) -> Path:
     checkpoint = Path(checkpoint)
     meta = read_metadata(checkpoint)
@@ -160,18 +200,21 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
                             selection["env_steps"] if selection else None)
     cfg = meta["train_config"]
     aim = AIM.get(meta["task"])
+    floor_rows, floor_verdict = _blind_floor(checkpoint, meta["task"], result, sampled)
     verdict = []
     if not result.beats_random:
         verdict.append(f"**Falls short:** its 95 % lower bound ({result.low:.1%}) does not clear the random "
                        f"policy's upper bound ({result.random_high:.1%}); it does not clearly beat random.")
-    if aim is not None and result.rate < aim:
-        verdict.append(f"**Falls short of the {aim:.0%} aim** for {meta['task']} in-domain success.")
+    if aim is not None and sampled.rate < aim:
+        verdict.append(f"**Falls short of the {aim:.0%} aim** for {meta['task']} in-domain success with sampled "
+                       f"actions (the paper's measure): {sampled.rate:.1%}.")
     if not verdict:
         verdict.append("Clearly beats a random policy (lower bound above the random policy's upper bound).")
     if sampled.beats_random != result.beats_random:
         verdict.append(f"With sampled actions it {'does' if sampled.beats_random else 'does not'} clearly beat "
                        f"random ({sampled.rate:.1%}, lower bound {sampled.low:.1%}); the verdict above is for the "
                        f"deterministic policy, which the evaluation commands run by default.")
+    verdict += floor_verdict
     command = command or _train_command(meta)
     picked = []
     if selection is not None:
@@ -192,7 +235,7 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
         f"[{result.low:.1%}, {result.high:.1%}]) |",
         f"| in-domain success, sampled actions | {sampled.rate:.1%} ({sampled.success}/{sampled.episodes}; "
         f"95 % Wilson [{sampled.low:.1%}, {sampled.high:.1%}]) |",
-        f"| random policy, same seeds | upper 95 % bound {result.random_high:.1%} |",
+        f"| random policy, same seeds | upper 95 % bound {result.random_high:.1%} |", *floor_rows,
         f"| mean return | {result.mean_return:.1f} |",
         f"| file sha256 | `{file_digest(checkpoint)}` |", "",
         *verdict, "",

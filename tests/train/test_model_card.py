@@ -40,3 +40,28 @@ def test_the_card_is_the_summary_of_a_sweep_of_its_seeds(checkpoint, tmp_path):
     assert (card.low, card.high) == (mine["wilson_low"], mine["wilson_high"])
     assert card.mean_return == mine["mean_return"]  # the same episodes, bit for bit
     assert card.random_high == 0.5
+
+
+def test_an_insertion_card_reads_the_policy_against_a_blind_floor_with_its_own_std(checkpoint, monkeypatch):
+    from m3l_eval.train import model_card
+
+    asked = []
+
+    def floor(task, episodes, std):  # the card's seeds and the policy's std reach the floor; it fails nothing
+        asked.append((task, episodes, list(std)))
+        return episodes, episodes
+
+    monkeypatch.setitem(model_card.BLIND_FLOORS, "insertion", floor)
+    card = model_card.write_model_card(checkpoint, episodes=3).read_text()
+    assert asked == [("insertion", 3, [1.0, 1.0, 1.0])]  # log_std_init 0: std 1 in each action dimension
+    assert "| blind policy, same seeds, mean action | 100.0% (3/3;" in card
+    assert "| blind policy, same seeds, sampled with this policy's std (1.00, 1.00, 1.00) | 100.0% (3/3;" in card
+    assert card.count("**Not clearly above the blind floor**") == 2  # nothing clears a floor that always succeeds
+
+
+def test_the_blind_floor_takes_a_std_per_action_dimension():
+    from m3l_eval.envs.insertion_oracles import run_oracle
+
+    # One std per dimension draws what the same number for all does (the card passes the policy's own).
+    blind = "blind Gaussian policy"
+    assert run_oracle(blind, "insertion_v1", 3, 0, std=[0.3, 0.3, 0.3]) == run_oracle(blind, "insertion_v1", 3, 0, std=0.3)
