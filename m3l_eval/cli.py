@@ -461,7 +461,11 @@ def _cmd_report(args) -> int:
         from m3l_eval.report.folders import store_ref
 
         _check_out(args.out, store=store_ref(store))
-        episodes = _report_episodes(store.episodes(), args)
+        from m3l_eval.report.build import SelectionError, select_episodes
+
+        protocols = [_protocol_name(p) for p in args.protocol] if args.protocol else None
+        with _usage_errors(SelectionError):
+            episodes = select_episodes(store.episodes(), str(args.store), protocols, args.task)
         _warn_mixed_definitions(store, episodes, args.store)
         _write_report(store, episodes, Path(args.out), title=args.title or f"m3l-eval report: {Path(args.out).name}",
                       source=str(args.store), level=args.level, alpha=args.alpha, break_threshold=args.break_threshold,
@@ -470,31 +474,6 @@ def _cmd_report(args) -> int:
     finally:
         store.close()
     return 0
-
-
-def _report_episodes(episodes, args):
-    """The store's episodes of the --protocol and --task chosen; one line for any the store lacks."""
-    if episodes.empty:
-        raise UsageError(f"{args.store} holds no episodes; run a sweep into it first")
-    if args.protocol:
-        names = [_protocol_name(p) for p in args.protocol]
-        unknown = sorted(set(names) - set(episodes["protocol"]))
-        if unknown:
-            raise UsageError(f"{args.store} has no episodes of protocol(s) {', '.join(unknown)}; it holds: "
-                             f"{', '.join(sorted(episodes['protocol'].unique()))}")
-        episodes = episodes[episodes["protocol"].isin(names)]
-    if args.task:
-        from m3l_eval.envs import UnknownTaskError, get_task
-
-        with _usage_errors(UnknownTaskError):
-            tasks = [get_task(t).name for t in args.task]
-        missing = sorted(set(tasks) - set(episodes["task"]))
-        if missing:
-            raise UsageError(f"{args.store} has no episodes of task(s) {', '.join(missing)}"
-                             f"{' in the chosen protocol(s)' if args.protocol else ''}; it holds: "
-                             f"{', '.join(sorted(episodes['task'].unique()))}")
-        episodes = episodes[episodes["task"].isin(tasks)]
-    return episodes
 
 
 def _warn_mixed_definitions(store, episodes, where) -> None:

@@ -56,6 +56,37 @@ def slug(*parts) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "figure"
 
 
+class SelectionError(ValueError):
+    """A report asked for protocols or tasks its store holds no episodes of."""
+
+
+def select_episodes(episodes: pd.DataFrame, where: str, protocols=None, tasks=None) -> pd.DataFrame:
+    """The episodes of these protocols (names) and tasks (names or Gymnasium ids), all when None;
+    SelectionError, listing what the store (`where`) holds, for any it has no episodes of."""
+    if episodes.empty:
+        raise SelectionError(f"{where} holds no episodes; run a sweep into it first")
+    if protocols:
+        unknown = sorted(set(protocols) - set(episodes["protocol"]))
+        if unknown:
+            raise SelectionError(f"{where} has no episodes of protocol(s) {', '.join(unknown)}; it holds: "
+                                 f"{', '.join(sorted(episodes['protocol'].unique()))}")
+        episodes = episodes[episodes["protocol"].isin(protocols)]
+    if tasks:
+        from m3l_eval.envs import UnknownTaskError, get_task
+
+        try:
+            tasks = [get_task(t).name for t in tasks]
+        except UnknownTaskError as err:
+            raise SelectionError(str(err)) from None
+        missing = sorted(set(tasks) - set(episodes["task"]))
+        if missing:
+            raise SelectionError(f"{where} has no episodes of task(s) {', '.join(missing)}"
+                                 f"{' in the chosen protocol(s)' if protocols else ''}; it holds: "
+                                 f"{', '.join(sorted(episodes['task'].unique()))}")
+        episodes = episodes[episodes["task"].isin(tasks)]
+    return episodes
+
+
 def read_store_frames(store) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """(episodes, runs, policies) of a :class:`m3l_eval.store.ResultsStore`."""
     policies = pd.read_sql_query("SELECT * FROM policies", store.db)
