@@ -269,7 +269,7 @@ def test_cells_whose_factor_cannot_act_on_the_policy_are_refused_in_one_line():
     assert "touch reads only tactile, so vision_noise=0.2, constant_vision=initial, colour=blue cannot act" in message
 
 
-@pytest.mark.parametrize("name", ["ci.json", "ci-door.json"])
+@pytest.mark.parametrize("name", ["ci.json", "ci-door.json", "ci-insertion.json"])
 def test_the_shipped_baselines_are_paired_guard_what_their_policies_read_and_reach_the_aim(name):
     from pathlib import Path
 
