@@ -73,7 +73,9 @@ def main() -> None:
     actor = CheckpointActor(args.checkpoint)
     task = actor.policy.info.task
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    space = gym.make(get_task(task).env_id, obs_keys=("state",)).action_space
+    probe_env = gym.make(get_task(task).env_id, obs_keys=("state",))
+    space = probe_env.action_space
+    probe_env.close()
 
     def zero_act(obs, t, rng):
         return np.zeros(space.shape, dtype=np.float32)

@@ -100,11 +100,10 @@ class GaussianNoise(Factor):
         return f"{sig['vision']:g}/{sig['tactile']:g}" if sig is not None else super().tick(level)
 
     def curve_ticks(self, level, x: float) -> tuple[str, str]:
-        if self.modality == "both":
+        if self.modality == "both":  # both sigmas, and both variances, on the ticks
             sig = self.sigmas(level)
-            return (f"{sig['vision']:g}/{sig['tactile']:g}",
-                    f"{sig['vision'] ** 2:.3g}/{sig['tactile'] ** 2:.3g}")
-        return f"{x:g}", f"{x * x:.3g}"
+            return self.tick(level), f"{sig['vision'] ** 2:.3g}/{sig['tactile'] ** 2:.3g}"
+        return super().curve_ticks(level, x)
 
     def perturbation(self, level, episode_seed: int):
         if self.is_default(level):
