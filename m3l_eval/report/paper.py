@@ -15,6 +15,9 @@ store the figures were drawn from (:mod:`m3l_eval.report.folders`).
 * Fig. 15: egg (camera pose) and pen (colour), in-domain (clean cell) and generalization (each
   held-out condition): m3l, m3l-vision, vision-mae.
 * Constant vision: M3L (and any other method) with a constant image vs clean, paired drop and Holm p.
+
+The README ends with the paper's claims that the same data can test (:mod:`m3l_eval.report.claims`),
+each with its test, interval and verdict, and their numbers in claims.csv.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Callable
 import pandas as pd
 
 from m3l_eval.perturb import factor_meaning
-from m3l_eval.report import plots
+from m3l_eval.report import claims, plots
 from m3l_eval.report.analysis import BAND_MIN_SEEDS, CLEAN, MODE, analyse, sorted_methods
 from m3l_eval.report.build import _find_file, _Writer, learning_band_text, write_example_figures
 from m3l_eval.report.folders import (PAPER_MARKER, PAPER_TITLE, StoreRef, claim_folder, prune_earlier_files,
@@ -145,6 +148,13 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
     # Constant vision
     _constant_vision(writer, a, made, skip)
 
+    # The claims, tested on the same cells and curves the figures draw
+    noise_tests = claims.noise_claims(episodes, a.points, _noise_panels(a)[0], level=level, alpha=alpha) if a else []
+    learning_tests, budget, unfinished = claims.learning_claims(curves, insertion, level=level, alpha=alpha)
+    tests = noise_tests + learning_tests
+    if tests:
+        writer.csv("claims.csv", claims.claims_frame(tests))
+
     lines = [PAPER_TITLE, ""]
     if command:
         lines += ["Made with:", "", f"    {command}", ""]
@@ -153,6 +163,7 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
               f"{level:.0%}; a figure gives every method the same kind of interval, said in its caption.", ""]
     for f in writer.result.figures:
         lines += [f"## {f.name}", "", f"![{f.name}]({f.name}.png)", "", f.caption, ""]
+    lines += claims.claims_markdown(tests, budget, unfinished, alpha)
     if result.skipped:
         lines += ["## Not made (data missing)", ""] + [f"- {s}" for s in result.skipped] + [""]
     writer.file("README.md", "\n".join(lines))

@@ -26,6 +26,7 @@ from .compare import (
     fisher_exact_test,
     mann_whitney_u_test,
     newcombe_difference_interval,
+    welch_difference_interval,
     welch_t_test,
 )
 from .curves import (
@@ -124,6 +125,7 @@ __all__ = [
     "simulate_power_independent",
     "simulate_power_paired",
     "standard_error_of_seed_mean",
+    "welch_difference_interval",
     "welch_t_test",
     "wilson_interval",
 ]

@@ -37,6 +37,7 @@ __all__ = [
     "fisher_exact_test",
     "mann_whitney_u_test",
     "newcombe_difference_interval",
+    "welch_difference_interval",
     "welch_t_test",
 ]
 
@@ -80,6 +81,29 @@ def welch_t_test(success_rate_per_seed_a, success_rate_per_seed_b) -> TestResult
     p = float(min(1.0, 2.0 * _st.t.sf(abs(t), df)))
     return TestResult(statistic=float(t), pvalue=p, method="Welch t-test (two-sided)",
                       df=float(df))
+
+
+def welch_difference_interval(values_per_seed_a, values_per_seed_b, level: float = 0.95) -> Interval:
+    """Welch's interval for mean(a) - mean(b), the interval that inverts :func:`welch_t_test`.
+
+    ``d +/- t_{df, (1 + level)/2} sqrt(s_a^2/n_a + s_b^2/n_b)`` with the Welch-Satterthwaite df. The
+    values are any per-seed statistic (a success rate, a mean drop, an area under a learning curve),
+    so the bounds are not clipped. When both samples have zero variance the interval is undefined:
+    estimate as usual, bounds NaN. Needs at least 2 seeds per method.
+    """
+    level = check_level(level)
+    a = _as_sample(values_per_seed_a, "values_per_seed_a", 2)
+    b = _as_sample(values_per_seed_b, "values_per_seed_b", 2)
+    va = a.var(ddof=1) / a.size
+    vb = b.var(ddof=1) / b.size
+    se2 = va + vb
+    estimate = float(a.mean() - b.mean())
+    method = "Welch t interval"
+    if se2 == 0.0:
+        return Interval(estimate, float("nan"), float("nan"), level, method)
+    df = se2 ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+    half = float(_st.t.ppf((1 + level) / 2, df)) * math.sqrt(se2)
+    return Interval(estimate, estimate - half, estimate + half, level, method)
 
 
 def _u_statistic(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -131,7 +131,7 @@ def test_every_figure_draws_one_interval_kind_and_names_it(paper):
     out, result, _ = paper
     readme = (out / "README.md").read_text()
     captions = dict(re.findall(r"^## (\S+)\n\n!\[[^]]*\]\([^)]*\)\n\n(.*)$", readme, flags=re.M))
-    for csv in sorted(out.glob("*.csv")):
+    for csv in sorted(set(out.glob("*.csv")) - {out / "claims.csv"}):  # the claims' tests are no figure
         kinds = set(pd.read_csv(csv)["interval_kind"])
         assert len(kinds) == 1, (csv.name, kinds)
         if csv.stem in captions:
@@ -152,3 +152,13 @@ def test_a_method_left_out_of_a_figure_is_named_with_the_reason(paper):
     assert "Left out: touch-mae (Fig. 12 compares M3L with end-to-end" in door
     fig10 = next(line for line in readme.splitlines() if line.startswith("Fig. 10"))
     assert "Not drawn: e2e, qi2023, touch-mae, m3l-vision, privileged (no learning curves" in fig10
+
+
+def test_the_readme_states_each_claim_with_its_test(paper):
+    out, _, _ = paper
+    text = (out / "README.md").read_text()
+    claims = pd.read_csv(out / "claims.csv")
+    # One training seed a method: claim (a) is named on each noise task but not tested at the method level.
+    assert set(claims["task"]) == {"insertion", "door"} and set(claims["verdict"]) == {"not tested"}
+    assert "## Claims" in text and "(a) insertion, vision, mean action: not tested." in text
+    assert text.index("## Claims") < text.index("## Not made") if "## Not made" in text else True

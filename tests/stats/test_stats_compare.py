@@ -11,6 +11,7 @@ from m3l_eval.stats import (
     fisher_exact_test,
     mann_whitney_u_test,
     newcombe_difference_interval,
+    welch_difference_interval,
     welch_t_test,
 )
 
@@ -44,6 +45,34 @@ def test_welch_degenerate_and_validation():
         welch_t_test([0.5], [0.4, 0.6])
     with pytest.raises(ValueError, match="NaN"):
         welch_t_test([0.5, np.nan], [0.4, 0.6])
+
+
+def test_welch_difference_interval_against_scipy_and_its_test():
+    rng = np.random.default_rng(1)
+    for na, nb in [(3, 3), (3, 2), (6, 9)]:
+        a = rng.normal(0.2, 0.1, size=na)
+        b = rng.normal(0.05, 0.2, size=nb)
+        got = welch_difference_interval(a, b, 0.9)
+        ref = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.9)
+        assert got.estimate == pytest.approx(np.mean(a) - np.mean(b))
+        assert (got.low, got.high) == pytest.approx((ref.low, ref.high), rel=1e-9)
+        # The interval inverts the test: it excludes 0 exactly when the test rejects at 1 - level.
+        assert (got.low > 0 or got.high < 0) == (welch_t_test(a, b).pvalue < 0.1)
+
+
+def test_welch_difference_interval_covers_at_its_level():
+    rng = np.random.default_rng(2)
+    a = rng.normal(0.3, 0.1, size=(4000, 3))
+    b = rng.normal(0.1, 0.25, size=(4000, 3))
+    covered = [iv.low <= 0.2 <= iv.high for iv in map(welch_difference_interval, a, b)]
+    assert 0.93 <= np.mean(covered) <= 0.97
+
+
+def test_welch_difference_interval_degenerate():
+    got = welch_difference_interval([0.5, 0.5], [0.2, 0.2])
+    assert got.estimate == pytest.approx(0.3) and math.isnan(got.low) and math.isnan(got.high)
+    with pytest.raises(ValueError, match="at least 2"):
+        welch_difference_interval([0.5], [0.4, 0.6])
 
 
 def _u_bruteforce(a, b):

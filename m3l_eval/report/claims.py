@@ -1,0 +1,291 @@
+"""The paper's claims, each tested on a store's episodes and the runs' learning curves.
+
+What each test is was fixed before the data it reads were seen (docs/design-notes.md, "Session 15"):
+
+* (a) M3L degrades less than end-to-end under Gaussian noise. A policy's *degradation* on a noise
+  axis is the mean, over the axis's noisy cells, of its paired drop (clean rate minus noisy rate on
+  the same episode seeds). The effect is e2e's mean degradation minus m3l's over training seeds
+  (positive: the claim's direction), Welch's test and interval, Holm over the axes of one task.
+* (e) M3L learns faster than qi2023 and vision-mae, and touch-mae is worse (Fig. 11). A run's
+  learning speed is the area under its training episodes' success curve (sampled actions) over
+  [first logged step, B], normalised by the span, B the smallest last step among the runs compared.
+  The effect is m3l's mean area minus the baseline's, Welch's test and interval with the exact
+  Mann-Whitney test beside it, Holm over the baselines.
+
+A claim *holds* where the Holm-adjusted p is at most alpha and the effect has the claim's sign, is
+*opposite* where it is significant with the other sign, and *not shown* otherwise; with fewer than 2
+seeds in a method it is *not tested*, and an interval about the particular policies (a bootstrap over
+episode seeds) is given in its place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+
+from m3l_eval.report.analysis import CLEAN, MODE
+from m3l_eval.report.render import fmt_p
+from m3l_eval.stats import holm_adjust, mann_whitney_u_test, welch_difference_interval, welch_t_test
+
+HOLDS, OPPOSITE, NOT_SHOWN, NOT_TESTED = "holds", "opposite", "not shown", "not tested"
+NOISE_BASELINE = "e2e"
+LEARNING_BASELINES = ("qi2023", "vision-mae", "touch-mae")
+# A run whose curve stops before this fraction of the longest compared run's is still training.
+FINISHED_FRACTION = 0.9
+BOOTSTRAP_RESAMPLES = 4000
+BOOTSTRAP_SEED = 20261218  # fixed, so a redraw gives the same interval
+
+
+@dataclass(frozen=True)
+class ClaimTest:
+    """One tested comparison of one claim (a claim on several axes or baselines has several)."""
+
+    claim: str  # "a" or "e"
+    task: str
+    subject: str  # the noise axis or the baseline
+    statement: str
+    verdict: str
+    effect: float  # in the claim's direction: positive supports it
+    low: float
+    high: float
+    interval: str
+    test: str
+    p: float
+    p_holm: float
+    seeds_m3l: int
+    seeds_other: int
+    values_m3l: str  # the per-seed values, for the reader to check
+    values_other: str
+    note: str = ""
+
+
+COLUMNS = list(ClaimTest.__dataclass_fields__)
+
+
+def _verdict(effect: float, p_holm: float, alpha: float) -> str:
+    if not np.isfinite(p_holm):
+        return NOT_SHOWN
+    if p_holm <= alpha:
+        return HOLDS if effect > 0 else OPPOSITE
+    return NOT_SHOWN
+
+
+def _values(values) -> str:
+    return ", ".join(f"{v:.3f}" for v in values)
+
+
+def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
+    """Holm over the tests of one family that have a p-value, then each one's verdict."""
+    ps = np.array([t["p"] for t in tests], dtype=float)
+    ok = np.isfinite(ps)
+    adjusted = np.full(ps.shape, np.nan)
+    if ok.any():
+        adjusted[ok] = holm_adjust(ps[ok])
+    out = []
+    for t, p_holm in zip(tests, adjusted):
+        verdict = t.pop("verdict", None) or _verdict(t["effect"], p_holm, alpha)
+        out.append(ClaimTest(**t, p_holm=float(p_holm), verdict=verdict))
+    return out
+
+
+# ---- (a) noise ------------------------------------------------------------------------------------------
+
+def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str]) -> pd.Series:
+    """policy_digest -> mean over ``noisy_cells`` of (clean rate - noisy rate) on shared episode seeds."""
+    out = {}
+    for digest, group in episodes.groupby("policy_digest", sort=True):
+        clean = group[group["cell"] == CLEAN].set_index("episode_seed")["success"].astype(float)
+        drops = []
+        for cell in noisy_cells:
+            noisy = group[group["cell"] == cell].set_index("episode_seed")["success"].astype(float)
+            shared = clean.index.intersection(noisy.index)
+            if len(shared):
+                drops.append(clean[shared].mean() - noisy[shared].mean())
+        if drops and len(drops) == len(noisy_cells):
+            out[digest] = float(np.mean(drops))
+    return pd.Series(out, dtype=float)
+
+
+def _outcome_matrix(group: pd.DataFrame, cells: list[str]) -> np.ndarray:
+    """(cells, episode seeds shared by all of them) outcomes of one policy; the clean cell first."""
+    table = group[group["cell"].isin(cells)].pivot_table(index="cell", columns="episode_seed", values="success",
+                                                         aggfunc="first")
+    return table.reindex(cells).dropna(axis=1).to_numpy(float)
+
+
+def pooled_degradation_interval(episodes_m3l: pd.DataFrame, episodes_other: pd.DataFrame, noisy_cells: list[str],
+                                level: float) -> tuple[float, float, float]:
+    """The effect over these policies' episodes, with a percentile bootstrap over episode seeds (each
+    policy's seeds resampled once for all its cells, so clean and noisy twins stay paired)."""
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    cells = [CLEAN, *noisy_cells]
+
+    def method_draws(episodes):
+        draws, point = [], []
+        for _, group in episodes.groupby("policy_digest", sort=True):
+            m = _outcome_matrix(group, cells)
+            if m.shape[1] == 0:
+                continue
+            rates = m.mean(axis=1)
+            point.append(float(np.mean(rates[0] - rates[1:])))
+            idx = rng.integers(0, m.shape[1], size=(BOOTSTRAP_RESAMPLES, m.shape[1]))
+            resampled = m[:, idx].mean(axis=2)  # (cells, resamples)
+            draws.append((resampled[0] - resampled[1:]).mean(axis=0))
+        return np.mean(point), np.mean(draws, axis=0)
+
+    point_m3l, draws_m3l = method_draws(episodes_m3l)
+    point_other, draws_other = method_draws(episodes_other)
+    effect = draws_other - draws_m3l
+    low, high = np.quantile(effect, [(1 - level) / 2, (1 + level) / 2])
+    return float(point_other - point_m3l), float(low), float(high)
+
+
+def noise_claims(episodes: pd.DataFrame, points: pd.DataFrame, panels, *, level: float = 0.95,
+                 alpha: float = 0.05) -> list[ClaimTest]:
+    """Claim (a) on every (protocol, task) of ``panels`` (Fig. 12's noise panels), per axis and mode."""
+    out = []
+    for protocol, task, _ in panels:
+        here = points[(points["protocol"] == protocol) & (points["task"] == task)]
+        for mode, rows in here.groupby(MODE, sort=False):
+            family = []
+            for axis, curve in rows.groupby("axis", sort=False):
+                if not {"m3l", NOISE_BASELINE} <= set(curve["method"]):
+                    continue
+                cells = sorted(set(curve.loc[~curve["is_clean"], "cell"]))
+                mine = episodes[(episodes["protocol"] == protocol) & (episodes["task"] == task)
+                                & (episodes[MODE] == mode)]
+                by = {m: mine[mine["method"] == m] for m in ("m3l", NOISE_BASELINE)}
+                d = {m: degradation_per_policy(by[m], cells) for m in by}
+                family.append(_noise_test(task, axis, mode, cells, by, d, level))
+            out += _with_holm(family, alpha)
+    return out
+
+
+def _noise_test(task, axis, mode, cells, by, d, level) -> dict:
+    m3l, other = d["m3l"].to_numpy(), d[NOISE_BASELINE].to_numpy()
+    base = dict(claim="a", task=task, subject=f"{axis}, {'mean action' if bool(mode) else 'sampled actions'}",
+                statement=f"M3L degrades less than {NOISE_BASELINE} under Gaussian noise ({axis}, {len(cells)} levels)",
+                seeds_m3l=len(m3l), seeds_other=len(other), values_m3l=_values(m3l), values_other=_values(other))
+    if len(m3l) >= 2 and len(other) >= 2:
+        iv = welch_difference_interval(other, m3l, level)
+        test = welch_t_test(other, m3l)
+        return {**base, "effect": iv.estimate, "low": iv.low, "high": iv.high,
+                "interval": f"{level:.0%} Welch t interval over training seeds",
+                "test": "Welch t-test over training seeds (two-sided)", "p": test.pvalue}
+    effect, low, high = pooled_degradation_interval(by["m3l"], by[NOISE_BASELINE], cells, level)
+    return {**base, "effect": effect, "low": low, "high": high, "verdict": NOT_TESTED,
+            "interval": f"{level:.0%} bootstrap over episode seeds (these policies, not the method)",
+            "test": "none: a method-level test needs at least 2 training seeds a method", "p": float("nan"),
+            "note": "about these trained policies only"}
+
+
+# ---- (e) learning speed ---------------------------------------------------------------------------------
+
+def learning_area(steps, rates, until: float) -> float:
+    """Mean of a piecewise-linear curve over [first step, until] (its area divided by the span)."""
+    steps, rates = np.asarray(steps, float), np.asarray(rates, float)
+    order = np.argsort(steps)
+    steps, rates = steps[order], rates[order]
+    inside = steps < until
+    xs = np.append(steps[inside], until)
+    ys = np.append(rates[inside], np.interp(until, steps, rates))
+    if len(xs) < 2 or xs[-1] <= xs[0]:
+        return float("nan")
+    return float(np.trapezoid(ys, xs) / (xs[-1] - xs[0]))
+
+
+def _runs(curves: pd.DataFrame, column: str) -> pd.DataFrame:
+    """One row per run (curve file): method, training seed, variant, last logged step, and its points."""
+    rows = []
+    for path, run in curves.groupby("curve_csv", sort=True):
+        logged = run.dropna(subset=[column])
+        rows.append({"curve_csv": path, "method": run["method"].iloc[0], "training_seed": int(run["training_seed"].iloc[0]),
+                     "variant": run["variant"].iloc[0], "last_step": float(run["env_steps"].max()),
+                     "steps": logged["env_steps"].to_numpy(float), "rates": logged[column].to_numpy(float)})
+    return pd.DataFrame(rows)
+
+
+def learning_claims(curves: pd.DataFrame, task: str, *, level: float = 0.95, alpha: float = 0.05,
+                    column: str = "train_success_rate") -> tuple[list[ClaimTest], int | None, list[str]]:
+    """Claim (e) on ``task``: m3l's area against each baseline's; the budget B; the runs left out."""
+    here = curves[curves["task"] == task]
+    if "m3l" not in set(here["method"]) or column not in here:
+        return [], None, []
+    runs = _runs(here[here["method"].isin(("m3l", *LEARNING_BASELINES))], column)
+    runs = runs[runs["steps"].map(len) >= 2]
+    if runs.empty:
+        return [], None, []
+    longest = runs["last_step"].max()
+    unfinished = runs[runs["last_step"] < FINISHED_FRACTION * longest]
+    runs = runs[runs["last_step"] >= FINISHED_FRACTION * longest]
+    left_out = [f"{r.method} s{r.training_seed} (still training: {int(r.last_step):,} of {int(longest):,} steps)"
+                for r in unfinished.itertuples()]
+    budget = float(runs["last_step"].min())
+    runs = runs.assign(area=[learning_area(r.steps, r.rates, budget) for r in runs.itertuples()])
+    m3l = runs[runs["method"] == "m3l"]
+    family = []
+    for baseline in LEARNING_BASELINES:
+        other = runs[runs["method"] == baseline]
+        if other.empty or m3l.empty:
+            continue
+        family.append(_learning_test(task, baseline, m3l, other, budget, level))
+    return _with_holm(family, alpha), int(budget), left_out
+
+
+def _learning_test(task, baseline, m3l, other, budget, level) -> dict:
+    a, b = m3l["area"].to_numpy(), other["area"].to_numpy()
+    statement = ("touch-mae is worse than M3L" if baseline == "touch-mae" else f"M3L learns faster than {baseline}")
+    base = dict(claim="e", task=task, subject=baseline, statement=statement + f" (training success, first {int(budget):,} steps)",
+                seeds_m3l=len(a), seeds_other=len(b), values_m3l=_values(a), values_other=_values(b))
+    variants = {m: set(frame["variant"]) for m, frame in (("m3l", m3l), (baseline, other))}
+    mixed = [m for m, v in variants.items() if len(v) > 1]
+    if mixed:
+        return {**base, "effect": float(a.mean() - b.mean()), "low": float("nan"), "high": float("nan"),
+                "verdict": NOT_TESTED, "interval": "", "test": "none", "p": float("nan"),
+                "note": f"runs of {', '.join(mixed)} differ in their hyper-parameters: not seeds of one configuration"}
+    if len(a) < 2 or len(b) < 2:
+        return {**base, "effect": float(a.mean() - b.mean()), "low": float("nan"), "high": float("nan"),
+                "verdict": NOT_TESTED, "interval": "", "test": "none: needs at least 2 finished runs a method",
+                "p": float("nan")}
+    iv = welch_difference_interval(a, b, level)
+    mwu = mann_whitney_u_test(a, b)
+    return {**base, "effect": iv.estimate, "low": iv.low, "high": iv.high,
+            "interval": f"{level:.0%} Welch t interval over training seeds",
+            "test": "Welch t-test over training seeds (two-sided)", "p": welch_t_test(a, b).pvalue,
+            "note": f"exact Mann-Whitney p = {fmt_p(mwu.pvalue)}"}
+
+
+# ---- the section of the paper folder's README ----------------------------------------------------------
+
+def claims_frame(tests: list[ClaimTest]) -> pd.DataFrame:
+    return pd.DataFrame([asdict(t) for t in tests], columns=COLUMNS)
+
+
+def _points(value: float) -> str:
+    return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
+
+
+def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float) -> list[str]:
+    """The README's lines: one bullet per tested comparison, effect in percentage points."""
+    lines = ["## Claims", "",
+             "Each claim of the paper that these data can test, with the test fixed before the data were seen "
+             "(`docs/design-notes.md`, \"Session 15\"). Effects are in percentage points, positive in the claim's "
+             f"direction; a claim holds where its Holm-adjusted p is at most {alpha:g} with that sign. Every number "
+             "is in `claims.csv`.", ""]
+    if not tests:
+        return lines + ["No claim can be tested: the store has no noise episodes of m3l and e2e on one task, and no "
+                        "finished learning curves of m3l and a Fig. 10/11 baseline.", ""]
+    for t in tests:
+        interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
+                    "no interval")
+        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
+        lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
+                     f"{interval}; {p}. Seeds m3l {t.seeds_m3l} ({t.values_m3l}), other {t.seeds_other} "
+                     f"({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
+    if budget is not None and any(t.claim == "e" for t in tests):
+        lines += ["", f"Learning areas are over the first {budget:,} env steps, the shortest finished run's."]
+    if left_out:
+        lines += ["", "Left out of (e): " + "; ".join(left_out) + "."]
+    return lines + [""]

@@ -1,0 +1,98 @@
+"""The claims' tests (m3l_eval.report.claims) on stores and curves whose truth is known."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from m3l_eval.report import claims
+from m3l_eval.report.analysis import analyse
+from m3l_eval.report.build import read_store_frames
+from m3l_eval.store import ResultsStore
+from simstore import fill_store
+
+CLEAN = "{}"
+NOISY = ('{"vision":0.1}', '{"vision":0.2}', '{"vision":0.4}')
+
+
+def _noise_tests(tmp_path, m3l_noisy, e2e_noisy, seeds=3, episodes=40):
+    store = tmp_path / "s.sqlite"
+    rates = {"m3l": {CLEAN: 0.9, **dict(zip(NOISY, m3l_noisy)), '{"pegs":"heldout"}': 0.5},
+             "e2e": {CLEAN: 0.9, **dict(zip(NOISY, e2e_noisy)), '{"pegs":"heldout"}': 0.5}}
+    fill_store(store, rates, seeds_per_method={"m3l": seeds, "e2e": seeds}, episodes=episodes, seed_sd=0.03, rng=3)
+    with ResultsStore(store) as s:
+        episodes_frame, runs, _ = read_store_frames(s)
+    a = analyse(episodes_frame, runs)
+    panels = [("simnoise", "insertion", None)]
+    return claims.noise_claims(episodes_frame, a.points, panels)
+
+
+def test_claim_a_holds_when_e2e_degrades_and_m3l_does_not(tmp_path):
+    (test,) = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2))
+    assert test.claim == "a" and test.subject == "vision, mean action" and test.seeds_m3l == 3
+    assert test.verdict == claims.HOLDS
+    # The effect is e2e's degradation minus m3l's: about (0.3 + 0.5 + 0.7) / 3 = 0.5.
+    assert test.low < 0.5 < test.high and test.effect > 0.3
+    assert test.p_holm <= 0.05
+
+
+def test_claim_a_is_opposite_when_m3l_degrades_more(tmp_path):
+    (test,) = _noise_tests(tmp_path, (0.6, 0.4, 0.2), (0.9, 0.85, 0.9))
+    assert test.verdict == claims.OPPOSITE and test.effect < 0 and test.high < 0
+
+
+def test_claim_a_is_not_shown_when_both_degrade_alike(tmp_path):
+    (test,) = _noise_tests(tmp_path, (0.7, 0.6, 0.5), (0.7, 0.6, 0.5))
+    assert test.verdict == claims.NOT_SHOWN and test.low < 0 < test.high
+
+
+def test_claim_a_with_one_seed_a_method_is_not_tested_and_bounds_these_policies(tmp_path):
+    (test,) = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2), seeds=1, episodes=200)
+    assert test.verdict == claims.NOT_TESTED and np.isnan(test.p) and "bootstrap" in test.interval
+    assert test.low < 0.5 < test.high and test.high - test.low < 0.2
+
+
+def test_degradation_pairs_episodes_by_seed():
+    # The noisy cell ran only seeds 1 and 2: the drop is read on those, where clean succeeded once of twice.
+    frame = pd.DataFrame({"policy_digest": "p", "cell": [CLEAN] * 4 + [NOISY[0]] * 2,
+                          "episode_seed": [0, 1, 2, 3, 1, 2], "success": [1, 1, 0, 1, 0, 0]})
+    assert claims.degradation_per_policy(frame, [NOISY[0]])["p"] == pytest.approx(0.5)
+    # A policy missing one of the cells has no degradation (it would be read on fewer levels than the others).
+    assert claims.degradation_per_policy(frame, [NOISY[0], NOISY[1]]).empty
+
+
+def test_learning_area_is_the_mean_of_the_curve_up_to_the_budget():
+    assert claims.learning_area([0, 100], [0.0, 1.0], 100) == pytest.approx(0.5)
+    # Cut at 50: the curve rises to 0.5 there, so its mean over [0, 50] is 0.25.
+    assert claims.learning_area([0, 100, 200], [0.0, 1.0, 1.0], 50) == pytest.approx(0.25)
+    assert claims.learning_area([0, 100, 200], [0.0, 1.0, 1.0], 200) == pytest.approx(0.75)
+
+
+def _curve(method, seed, last, height, variant=""):
+    steps = np.linspace(4096, last, 12)
+    return pd.DataFrame({"task": "insertion_v1", "method": method, "training_seed": seed, "variant": variant,
+                         "curve_csv": f"{method}-s{seed}.curve.csv", "env_steps": steps,
+                         "train_success_rate": height * steps / last})
+
+
+def test_claim_e_tests_m3l_against_each_finished_baseline():
+    curves = pd.concat([_curve("m3l", s, 851_968, h) for s, h in ((0, 0.90), (1, 0.85), (2, 0.95))]
+                       + [_curve("qi2023", s, 851_968, h) for s, h in ((0, 0.30), (1, 0.35))]
+                       + [_curve("vision-mae", 0, 300_000, 0.9), _curve("vision-mae", 1, 851_968, 0.5)]
+                       + [_curve("touch-mae", 0, 851_968, 0.2, "lr=0.001"), _curve("touch-mae", 1, 851_968, 0.2, "lr=0.0003")])
+    tests, budget, left_out = claims.learning_claims(curves, "insertion_v1")
+    assert budget == 851_968
+    assert left_out == ["vision-mae s0 (still training: 300,000 of 851,968 steps)"]
+    by = {t.subject: t for t in tests}
+    assert by["qi2023"].verdict == claims.HOLDS and by["qi2023"].effect == pytest.approx((0.9 - 0.325) / 2, rel=0.05)
+    assert "Mann-Whitney p = 0.2" in by["qi2023"].note  # 3 seeds against 2: the smallest exact p it can give
+    assert by["vision-mae"].verdict == claims.NOT_TESTED  # one finished run
+    assert by["touch-mae"].verdict == claims.NOT_TESTED and "hyper-parameters" in by["touch-mae"].note
+
+
+def test_claims_markdown_names_every_test():
+    curves = pd.concat([_curve("m3l", s, 100_000, 0.9 - 0.01 * s) for s in range(3)]
+                       + [_curve("qi2023", s, 100_000, 0.1 + 0.1 * s) for s in range(2)])
+    tests, budget, left_out = claims.learning_claims(curves, "insertion_v1")
+    text = "\n".join(claims.claims_markdown(tests, budget, left_out, 0.05))
+    assert "## Claims" in text and "(e) insertion_v1, qi2023" in text and "first 100,000 env steps" in text
+    assert claims.claims_frame(tests).columns.tolist() == claims.COLUMNS
