@@ -267,8 +267,10 @@ def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
 
-def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float) -> list[str]:
-    """The README's lines: one bullet per tested comparison, effect in percentage points."""
+def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float,
+                    learning_task: str | None = None) -> list[str]:
+    """The README's lines: one bullet per tested comparison, effect in percentage points; a line for
+    claim (e) on ``learning_task`` when no baseline's curves allow it."""
     lines = ["## Claims", "",
              "Each claim of the paper that these data can test, with the test fixed before the data were seen "
              "(`docs/design-notes.md`, \"Session 15\"). Effects are in percentage points, positive in the claim's "
@@ -277,6 +279,7 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
     if not tests:
         return lines + ["No claim can be tested: the store has no noise episodes of m3l and e2e on one task, and no "
                         "finished learning curves of m3l and a Fig. 10/11 baseline.", ""]
+    tests = sorted(tests, key=lambda t: t.claim)  # (a) on every task, then (e)
     for t in tests:
         interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
                     "no interval")
@@ -284,6 +287,9 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
         lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
                      f"{interval}; {p}. Seeds m3l {t.seeds_m3l} ({t.values_m3l}), other {t.seeds_other} "
                      f"({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
+    if learning_task and not any(t.claim == "e" for t in tests):
+        lines.append(f"- **(e) {learning_task}: not tested yet.** No finished learning curves of "
+                     f"{', '.join(LEARNING_BASELINES)} beside m3l's among the store's policies.")
     if budget is not None and any(t.claim == "e" for t in tests):
         lines += ["", f"Learning areas are over the first {budget:,} env steps, the shortest finished run's."]
     if left_out:

@@ -163,7 +163,7 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
               f"{level:.0%}; a figure gives every method the same kind of interval, said in its caption.", ""]
     for f in writer.result.figures:
         lines += [f"## {f.name}", "", f"![{f.name}]({f.name}.png)", "", f.caption, ""]
-    lines += claims.claims_markdown(tests, budget, unfinished, alpha)
+    lines += claims.claims_markdown(tests, budget, unfinished, alpha, insertion)
     if result.skipped:
         lines += ["## Not made (data missing)", ""] + [f"- {s}" for s in result.skipped] + [""]
     writer.file("README.md", "\n".join(lines))

@@ -96,3 +96,14 @@ def test_claims_markdown_names_every_test():
     text = "\n".join(claims.claims_markdown(tests, budget, left_out, 0.05))
     assert "## Claims" in text and "(e) insertion_v1, qi2023" in text and "first 100,000 env steps" in text
     assert claims.claims_frame(tests).columns.tolist() == claims.COLUMNS
+
+
+def test_claims_markdown_says_when_claim_e_cannot_be_tested_yet(tmp_path):
+    noise = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2))
+    learning, budget, left_out = claims.learning_claims(pd.concat([_curve("m3l", s, 100_000, 0.9) for s in range(2)]),
+                                                        "insertion_v1")
+    assert learning == []
+    text = "\n".join(claims.claims_markdown(noise + learning, budget, left_out, 0.05, "insertion_v1"))
+    assert "(a) insertion, vision, mean action: holds." in text
+    assert "(e) insertion_v1: not tested yet.** No finished learning curves of qi2023, vision-mae, touch-mae" in text
+    assert "No claim can be tested" in "\n".join(claims.claims_markdown([], None, [], 0.05, "insertion_v1"))
