@@ -149,14 +149,13 @@ def noise_claims(episodes: pd.DataFrame, points: pd.DataFrame, panels, *, level:
     for protocol, task, _ in panels:
         here = points[(points["protocol"] == protocol) & (points["task"] == task)]
         for mode, rows in here.groupby(MODE, sort=False):
+            mine = episodes[(episodes["protocol"] == protocol) & (episodes["task"] == task) & (episodes[MODE] == mode)]
+            by = {m: mine[mine["method"] == m] for m in ("m3l", NOISE_BASELINE)}
             family = []
             for axis, curve in rows.groupby("axis", sort=False):
                 if not {"m3l", NOISE_BASELINE} <= set(curve["method"]):
                     continue
                 cells = sorted(set(curve.loc[~curve["is_clean"], "cell"]))
-                mine = episodes[(episodes["protocol"] == protocol) & (episodes["task"] == task)
-                                & (episodes[MODE] == mode)]
-                by = {m: mine[mine["method"] == m] for m in ("m3l", NOISE_BASELINE)}
                 d = {m: degradation_per_policy(by[m], cells) for m in by}
                 family.append(_noise_test(task, axis, mode, cells, by, d, level))
             out += _with_holm(family, alpha)

@@ -56,6 +56,16 @@ def _as_sample(x, name: str, min_size: int) -> np.ndarray:
     return arr
 
 
+def _welch_se2_df(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """The squared standard error of mean(a) - mean(b) and its Welch-Satterthwaite df (NaN when 0)."""
+    va = a.var(ddof=1) / a.size
+    vb = b.var(ddof=1) / b.size
+    se2 = float(va + vb)
+    if se2 == 0.0:
+        return 0.0, float("nan")
+    return se2, float(se2 ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1)))
+
+
 def welch_t_test(success_rate_per_seed_a, success_rate_per_seed_b) -> TestResult:
     """Welch's unequal-variance t-test of equal mean per-seed success rates, two-sided.
 
@@ -70,14 +80,11 @@ def welch_t_test(success_rate_per_seed_a, success_rate_per_seed_b) -> TestResult
     """
     a = _as_sample(success_rate_per_seed_a, "success_rate_per_seed_a", 2)
     b = _as_sample(success_rate_per_seed_b, "success_rate_per_seed_b", 2)
-    va = a.var(ddof=1) / a.size
-    vb = b.var(ddof=1) / b.size
-    se2 = va + vb
+    se2, df = _welch_se2_df(a, b)
     if se2 == 0.0:
         nan = float("nan")
         return TestResult(statistic=nan, pvalue=nan, method="Welch t-test (two-sided)", df=nan)
     t = (a.mean() - b.mean()) / math.sqrt(se2)
-    df = se2 ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
     p = float(min(1.0, 2.0 * _st.t.sf(abs(t), df)))
     return TestResult(statistic=float(t), pvalue=p, method="Welch t-test (two-sided)",
                       df=float(df))
@@ -94,14 +101,11 @@ def welch_difference_interval(values_per_seed_a, values_per_seed_b, level: float
     level = check_level(level)
     a = _as_sample(values_per_seed_a, "values_per_seed_a", 2)
     b = _as_sample(values_per_seed_b, "values_per_seed_b", 2)
-    va = a.var(ddof=1) / a.size
-    vb = b.var(ddof=1) / b.size
-    se2 = va + vb
+    se2, df = _welch_se2_df(a, b)
     estimate = float(a.mean() - b.mean())
     method = "Welch t interval"
     if se2 == 0.0:
         return Interval(estimate, float("nan"), float("nan"), level, method)
-    df = se2 ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
     half = float(_st.t.ppf((1 + level) / 2, df)) * math.sqrt(se2)
     return Interval(estimate, estimate - half, estimate + half, level, method)
 
