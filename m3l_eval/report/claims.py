@@ -45,6 +45,7 @@ class ClaimTest:
     claim: str  # "a" or "e"
     task: str
     subject: str  # the noise axis or the baseline
+    baseline: str  # the method m3l is compared with
     statement: str
     verdict: str
     effect: float  # in the claim's direction: positive supports it
@@ -56,7 +57,7 @@ class ClaimTest:
     p_holm: float
     seeds_m3l: int
     seeds_other: int
-    values_m3l: str  # the per-seed values, for the reader to check
+    values_m3l: str  # the per-seed values in percentage points (degradation or area), for the reader to check
     values_other: str
     note: str = ""
 
@@ -73,7 +74,7 @@ def _verdict(effect: float, p_holm: float, alpha: float) -> str:
 
 
 def _values(values) -> str:
-    return ", ".join(f"{v:.3f}" for v in values)
+    return ", ".join(f"{100 * v:+.1f}" for v in values)
 
 
 def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
@@ -164,7 +165,7 @@ def noise_claims(episodes: pd.DataFrame, points: pd.DataFrame, panels, *, level:
 
 def _noise_test(task, axis, mode, cells, by, d, level) -> dict:
     m3l, other = d["m3l"].to_numpy(), d[NOISE_BASELINE].to_numpy()
-    base = dict(claim="a", task=task, subject=f"{axis}, {'mean action' if bool(mode) else 'sampled actions'}",
+    base = dict(claim="a", task=task, baseline=NOISE_BASELINE, subject=f"{axis}, {'mean action' if bool(mode) else 'sampled actions'}",
                 statement=f"M3L degrades less than {NOISE_BASELINE} under Gaussian noise ({axis}, {len(cells)} levels)",
                 seeds_m3l=len(m3l), seeds_other=len(other), values_m3l=_values(m3l), values_other=_values(other))
     if len(m3l) >= 2 and len(other) >= 2:
@@ -236,7 +237,7 @@ def learning_claims(curves: pd.DataFrame, task: str, *, level: float = 0.95, alp
 def _learning_test(task, baseline, m3l, other, budget, level) -> dict:
     a, b = m3l["area"].to_numpy(), other["area"].to_numpy()
     statement = ("touch-mae is worse than M3L" if baseline == "touch-mae" else f"M3L learns faster than {baseline}")
-    base = dict(claim="e", task=task, subject=baseline, statement=statement + f" (training success, first {int(budget):,} steps)",
+    base = dict(claim="e", task=task, subject=baseline, baseline=baseline, statement=statement + f" (training success, first {int(budget):,} steps)",
                 seeds_m3l=len(a), seeds_other=len(b), values_m3l=_values(a), values_other=_values(b))
     variants = {m: set(frame["variant"]) for m, frame in (("m3l", m3l), (baseline, other))}
     mixed = [m for m, v in variants.items() if len(v) > 1]
@@ -262,6 +263,13 @@ def claims_frame(tests: list[ClaimTest]) -> pd.DataFrame:
     return pd.DataFrame([asdict(t) for t in tests], columns=COLUMNS)
 
 
+_MEASURE = {"a": "mean degradation", "e": "area under the training-success curve"}
+
+
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' if n != 1 else ''}"
+
+
 def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
@@ -284,8 +292,8 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
                     "no interval")
         p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
         lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
-                     f"{interval}; {p}. Seeds m3l {t.seeds_m3l} ({t.values_m3l}), other {t.seeds_other} "
-                     f"({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
+                     f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): m3l {_seeds(t.seeds_m3l)} "
+                     f"({t.values_m3l}), {t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
     if learning_task and not any(t.claim == "e" for t in tests):
         lines.append(f"- **(e) {learning_task}: not tested yet.** No finished learning curves of "
                      f"{', '.join(LEARNING_BASELINES)} beside m3l's among the store's policies.")

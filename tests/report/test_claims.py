@@ -95,6 +95,8 @@ def test_claims_markdown_names_every_test():
     tests, budget, left_out = claims.learning_claims(curves, "insertion_v1")
     text = "\n".join(claims.claims_markdown(tests, budget, left_out, 0.05))
     assert "## Claims" in text and "(e) insertion_v1, qi2023" in text and "first 100,000 env steps" in text
+    # each side's per-seed values under its own name, in points like the effect
+    assert "m3l 3 seeds (" in text and "qi2023 2 seeds (" in text and "other" not in text
     assert claims.claims_frame(tests).columns.tolist() == claims.COLUMNS
 
 
