@@ -74,7 +74,7 @@ def _verdict(effect: float, p_holm: float, alpha: float) -> str:
 
 
 def _values(values) -> str:
-    return ", ".join(f"{100 * v:+.1f}" for v in values)
+    return ", ".join(_points(v) for v in values)
 
 
 def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
