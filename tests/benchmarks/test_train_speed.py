@@ -2,8 +2,8 @@
 
 Run: pytest tests/benchmarks/test_train_speed.py --benchmark-only --benchmark-columns=mean,rounds
 Steps/s = 8192 / mean: 8,192 env steps and their updates (two rollouts of 4,096; egg-paper-ppo one
-of 8,192), no evaluations; the start
-of the 8 env worker processes (~5 s) is inside the timing, as in any run.
+of 8,192), no evaluations; the start of the 8 env worker processes (~5 s) is inside the timing, as
+in any run.
 """
 
 import itertools
