@@ -274,6 +274,11 @@ def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
 
+def _no_test(test: str) -> str:
+    """A test column of "none: why" as the sentence "no test: why"."""
+    return "no test" + test[len("none"):] if test.startswith("none") else test
+
+
 def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float,
                     learning_task: str | None = None) -> list[str]:
     """The README's lines: one bullet per tested comparison, effect in percentage points; a line for
@@ -289,8 +294,8 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
     tests = sorted(tests, key=lambda t: t.claim)  # (a) on every task, then (e)
     for t in tests:
         interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
-                    "no interval")
-        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
+                    "(no interval)")
+        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else _no_test(t.test)
         lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
                      f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): m3l {_seeds(t.seeds_m3l)} "
                      f"({t.values_m3l}), {t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")

@@ -100,6 +100,14 @@ def test_claims_markdown_names_every_test():
     assert claims.claims_frame(tests).columns.tolist() == claims.COLUMNS
 
 
+def test_claims_markdown_says_why_a_one_run_baseline_is_not_tested():
+    curves = pd.concat([_curve("m3l", s, 100_000, 0.9) for s in range(2)] + [_curve("qi2023", 0, 100_000, 0.5)])
+    tests, budget, left_out = claims.learning_claims(curves, "insertion_v1")
+    text = "\n".join(claims.claims_markdown(tests, budget, left_out, 0.05))
+    assert "(e) insertion_v1, qi2023: not tested.**" in text
+    assert "(no interval); no test: needs at least 2 finished runs a method." in text
+
+
 def test_claims_markdown_says_when_claim_e_cannot_be_tested_yet(tmp_path):
     noise = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2))
     learning, budget, left_out = claims.learning_claims(pd.concat([_curve("m3l", s, 100_000, 0.9) for s in range(2)]),
