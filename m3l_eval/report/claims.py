@@ -177,7 +177,7 @@ def _noise_test(task, axis, mode, cells, by, d, level) -> dict:
     effect, low, high = pooled_degradation_interval(by["m3l"], by[NOISE_BASELINE], cells, level)
     return {**base, "effect": effect, "low": low, "high": high, "verdict": NOT_TESTED,
             "interval": f"{level:.0%} bootstrap over episode seeds (these policies, not the method)",
-            "test": "none: a method-level test needs at least 2 training seeds a method", "p": float("nan"),
+            "test": "no test: a method-level test needs at least 2 training seeds a method", "p": float("nan"),
             "note": "about these trained policies only"}
 
 
@@ -243,11 +243,11 @@ def _learning_test(task, baseline, m3l, other, budget, level) -> dict:
     mixed = [m for m, v in variants.items() if len(v) > 1]
     if mixed:
         return {**base, "effect": float(a.mean() - b.mean()), "low": float("nan"), "high": float("nan"),
-                "verdict": NOT_TESTED, "interval": "", "test": "none", "p": float("nan"),
+                "verdict": NOT_TESTED, "interval": "", "test": "no test", "p": float("nan"),
                 "note": f"runs of {', '.join(mixed)} differ in their hyper-parameters: not seeds of one configuration"}
     if len(a) < 2 or len(b) < 2:
         return {**base, "effect": float(a.mean() - b.mean()), "low": float("nan"), "high": float("nan"),
-                "verdict": NOT_TESTED, "interval": "", "test": "none: needs at least 2 finished runs a method",
+                "verdict": NOT_TESTED, "interval": "", "test": "no test: needs at least 2 finished runs a method",
                 "p": float("nan")}
     iv = welch_difference_interval(a, b, level)
     mwu = mann_whitney_u_test(a, b)
@@ -274,11 +274,6 @@ def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
 
-def _no_test(test: str) -> str:
-    """A test column of "none: why" as the sentence "no test: why"."""
-    return "no test" + test[len("none"):] if test.startswith("none") else test
-
-
 def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float,
                     learning_task: str | None = None) -> list[str]:
     """The README's lines: one bullet per tested comparison, effect in percentage points; a line for
@@ -295,7 +290,7 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
     for t in tests:
         interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
                     "(no interval)")
-        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else _no_test(t.test)
+        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
         lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
                      f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): m3l {_seeds(t.seeds_m3l)} "
                      f"({t.values_m3l}), {t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
