@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The egg's pixel runs of issue #24, one after another (one lane). One configuration and one budget for
+# the three methods, fixed by the rule of docs/design-notes.md ("Session 16") before any pixel run was
+# seen: the `cpu` preset's model with the PPO values the egg's state policy learned with (rollout
+# 32,768 over 8 envs, batch 512, 10 epochs, lr 1e-4; the paper's Table 1), 6,029,312 env steps (the
+# state policy's budget), the last checkpoint carded. Every run is started with --resume, so rerunning
+# the lane after a stop (or in a new session) goes on where each run stands; a finished run returns at
+# once. A run that stops non-zero (SIGTERM, Ctrl-C, an error) stops the lane.
+#
+#   tools/hand_egg_runs.sh run     # m3l 0, m3l-vision 0, vision-mae 0
+#   tools/hand_egg_runs.sh list    # every run's command, one per line
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+STEPS=6029312
+RUNS=("m3l 0" "m3l-vision 0" "vision-mae 0")
+
+command_for() {  # method seed
+  echo "m3l-eval train --task hand_egg --method $1 --seed $2 --preset cpu --set n_envs=8 --set rollout=32768" \
+       "--set batch_size=512 --set epochs=10 --set lr=1e-4 --steps $STEPS" \
+       "--out training/hand_egg-$1-s$2.safetensors --resume"
+}
+
+case "${1:-}" in
+  run) ;;
+  list) for r in "${RUNS[@]}"; do command_for $r; done; exit 0 ;;
+  *) echo "usage: $0 run|list" >&2; exit 2 ;;
+esac
+
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+for r in "${RUNS[@]}"; do
+  echo "== $(date -u +%FT%TZ) $(command_for $r)"
+  $(command_for $r)
+done
