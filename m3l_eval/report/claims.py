@@ -6,6 +6,10 @@ What each test is was fixed before the data it reads were seen (docs/design-note
   axis is the mean, over the axis's noisy cells, of its paired drop (clean rate minus noisy rate on
   the same episode seeds). The effect is e2e's mean degradation minus m3l's over training seeds
   (positive: the claim's direction), Welch's test and interval, Holm over the axes of one task.
+* (d) The M3L vision policy (m3l-vision) generalizes better than vision-mae to camera poses not seen in
+  training (Fig. 15, the egg), fixed in docs/design-notes.md, "Session 16": a policy's drop is the mean,
+  over the held-out poses, of its paired drop from the training view, and the effect is vision-mae's
+  mean drop minus m3l-vision's, tested as (a) (one test, so Holm leaves its p alone).
 * (e) M3L learns faster than qi2023 and vision-mae, and touch-mae is worse (Fig. 11). A run's
   learning speed is the area under its training episodes' success curve (sampled actions) over
   [first logged step, B], normalised by the span, B the smallest last step among the runs compared.
@@ -42,7 +46,7 @@ BOOTSTRAP_SEED = 20261218  # fixed, so a redraw gives the same interval
 class ClaimTest:
     """One tested comparison of one claim (a claim on several axes or baselines has several)."""
 
-    claim: str  # "a" or "e"
+    claim: str  # "a", "d" or "e"
     task: str
     subject: str  # the noise axis or the baseline
     baseline: str  # the method m3l is compared with
@@ -60,6 +64,7 @@ class ClaimTest:
     values_m3l: str  # the per-seed values in percentage points (degradation or area), for the reader to check
     values_other: str
     note: str = ""
+    method: str = "m3l"  # the M3L side of the comparison (m3l-vision in claim (d))
 
 
 COLUMNS = list(ClaimTest.__dataclass_fields__)
@@ -164,21 +169,65 @@ def noise_claims(episodes: pd.DataFrame, points: pd.DataFrame, panels, *, level:
 
 
 def _noise_test(task, axis, mode, cells, by, d, level) -> dict:
-    m3l, other = d["m3l"].to_numpy(), d[NOISE_BASELINE].to_numpy()
-    base = dict(claim="a", task=task, baseline=NOISE_BASELINE, subject=f"{axis}, {'mean action' if bool(mode) else 'sampled actions'}",
-                statement=f"M3L degrades less than {NOISE_BASELINE} under Gaussian noise ({axis}, {len(cells)} levels)",
-                seeds_m3l=len(m3l), seeds_other=len(other), values_m3l=_values(m3l), values_other=_values(other))
-    if len(m3l) >= 2 and len(other) >= 2:
-        iv = welch_difference_interval(other, m3l, level)
-        test = welch_t_test(other, m3l)
+    return _drop_test("a", task, f"{axis}, {_mode_words(mode)}",
+                      f"M3L degrades less than {NOISE_BASELINE} under Gaussian noise ({axis}, {len(cells)} levels)",
+                      "m3l", NOISE_BASELINE, cells, by, d, level)
+
+
+def _mode_words(mode) -> str:
+    return "mean action" if bool(mode) else "sampled actions"
+
+
+def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, level) -> dict:
+    """``method`` against ``baseline`` on their mean paired drops ``d`` over ``cells``: Welch over training
+    seeds with two or more a method, else a bootstrap over these policies' episode seeds, not tested."""
+    mine, other = d[method].to_numpy(), d[baseline].to_numpy()
+    base = dict(claim=claim, task=task, baseline=baseline, subject=subject, statement=statement, method=method,
+                seeds_m3l=len(mine), seeds_other=len(other), values_m3l=_values(mine), values_other=_values(other))
+    if len(mine) >= 2 and len(other) >= 2:
+        iv = welch_difference_interval(other, mine, level)
+        test = welch_t_test(other, mine)
         return {**base, "effect": iv.estimate, "low": iv.low, "high": iv.high,
                 "interval": f"{level:.0%} Welch t interval over training seeds",
                 "test": "Welch t-test over training seeds (two-sided)", "p": test.pvalue}
-    effect, low, high = pooled_degradation_interval(by["m3l"], by[NOISE_BASELINE], cells, level)
+    effect, low, high = pooled_degradation_interval(by[method], by[baseline], cells, level)
     return {**base, "effect": effect, "low": low, "high": high, "verdict": NOT_TESTED,
             "interval": f"{level:.0%} bootstrap over episode seeds (these policies, not the method)",
             "test": "no test: a method-level test needs at least 2 training seeds a method", "p": float("nan"),
             "note": "about these trained policies only"}
+
+
+# ---- (d) camera pose ------------------------------------------------------------------------------------
+
+CAMERA_METHOD, CAMERA_BASELINE = "m3l-vision", "vision-mae"
+
+
+def camera_claims(episodes: pd.DataFrame, panels, *, level: float = 0.95, alpha: float = 0.05) -> list[ClaimTest]:
+    """Claim (d) on every (protocol, task, held-out camera cells) of ``panels``, per action mode with
+    episodes of both methods; each policy's drop is read only where it ran every held-out cell."""
+    out = []
+    for protocol, task, cells in panels:
+        here = episodes[(episodes["protocol"] == protocol) & (episodes["task"] == task)]
+        for mode, rows in here.groupby(MODE, sort=False):
+            by = {m: rows[rows["method"] == m] for m in (CAMERA_METHOD, CAMERA_BASELINE)}
+            d = {m: degradation_per_policy(by[m], cells) for m in by}
+            if any(v.empty for v in d.values()):
+                continue
+            test = _drop_test("d", task, f"camera pose, {_mode_words(mode)}",
+                              f"{CAMERA_METHOD} loses less than {CAMERA_BASELINE} under held-out camera poses "
+                              f"({len(cells)} poses)", CAMERA_METHOD, CAMERA_BASELINE, cells, by, d, level)
+            held = {m: _held_out_rate(by[m], cells) for m in by}
+            extra = (f"success over the held-out poses: {CAMERA_METHOD} {held[CAMERA_METHOD]:.0%}, "
+                     f"{CAMERA_BASELINE} {held[CAMERA_BASELINE]:.0%} (untested)")
+            test["note"] = "; ".join(n for n in (test.get("note", ""), extra) if n)
+            out += _with_holm([test], alpha)
+    return out
+
+
+def _held_out_rate(episodes: pd.DataFrame, cells: list[str]) -> float:
+    """The mean over policies of each policy's success over ``cells`` (the level claim (d)'s drop sits on)."""
+    rates = episodes[episodes["cell"].isin(cells)].groupby("policy_digest")["success"].mean()
+    return float(rates.mean())
 
 
 # ---- (e) learning speed ---------------------------------------------------------------------------------
@@ -263,7 +312,8 @@ def claims_frame(tests: list[ClaimTest]) -> pd.DataFrame:
     return pd.DataFrame([asdict(t) for t in tests], columns=COLUMNS)
 
 
-_MEASURE = {"a": "mean degradation", "e": "area under the training-success curve"}
+_MEASURE = {"a": "mean degradation", "d": "mean drop over the held-out poses",
+            "e": "area under the training-success curve"}
 
 
 def _seeds(n: int) -> str:
@@ -284,16 +334,20 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
              f"direction; a claim holds where its Holm-adjusted p is at most {alpha:g} with that sign. Every number "
              "is in `claims.csv`.", ""]
     if not tests:
-        return lines + ["No claim can be tested: the store has no noise episodes of m3l and e2e on one task, and no "
-                        "finished learning curves of m3l and a Fig. 10/11 baseline.", ""]
-    tests = sorted(tests, key=lambda t: t.claim)  # (a) on every task, then (e)
+        return lines + ["No claim can be tested: the store has no noise episodes of m3l and e2e on one task, no "
+                        f"camera-pose episodes of {CAMERA_METHOD} and {CAMERA_BASELINE}, and no finished learning "
+                        "curves of m3l and a Fig. 10/11 baseline.", ""]
+    tests = sorted(tests, key=lambda t: t.claim)  # (a) on every task, then (d), then (e)
     for t in tests:
         interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
                     "(no interval)")
         p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
         lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
-                     f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): m3l {_seeds(t.seeds_m3l)} "
+                     f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): {t.method} {_seeds(t.seeds_m3l)} "
                      f"({t.values_m3l}), {t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
+    if not any(t.claim == "d" for t in tests):
+        lines.append(f"- **(d) hand_egg: not tested yet.** No camera-pose episodes of both {CAMERA_METHOD} and "
+                     f"{CAMERA_BASELINE} in the store.")
     if learning_task and not any(t.claim == "e" for t in tests):
         lines.append(f"- **(e) {learning_task}: not tested yet.** No finished learning curves of "
                      f"{', '.join(LEARNING_BASELINES)} beside m3l's among the store's policies.")

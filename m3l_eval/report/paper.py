@@ -150,8 +150,9 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
 
     # The claims, tested on the same cells and curves the figures draw
     noise_tests = claims.noise_claims(episodes, a.points, _noise_panels(a)[0], level=level, alpha=alpha) if a else []
+    camera_tests = claims.camera_claims(episodes, _camera_pose_panels(a), level=level, alpha=alpha)
     learning_tests, budget, unfinished = claims.learning_claims(curves, insertion, level=level, alpha=alpha)
-    tests = noise_tests + learning_tests
+    tests = noise_tests + camera_tests + learning_tests
     if tests:
         writer.csv("claims.csv", claims.claims_frame(tests))
 
@@ -315,6 +316,21 @@ def _axis_meaning(axes: dict, name: str):
 def _is_generalization(factor) -> bool:
     """Fig. 15's held-out conditions: a scene factor (camera pose, object colour or set, placement)."""
     return factor.kind == "scene"
+
+
+def _camera_pose_panels(a, task: str = "hand_egg") -> list[tuple[str, str, list[str]]]:
+    """Claim (d)'s cells: per protocol with held-out camera poses of ``task``, (protocol, task, those
+    cells), each cell a pose only (a cell that also moves another factor is not a camera-pose cell)."""
+    if a is None or a.cells.empty:
+        return []
+    out = []
+    for protocol, group in a.cells[a.cells["task"] == task].groupby("protocol", sort=True):
+        axes = a.axes.get(protocol, {})
+        held = sorted({c for c in group["cell"] if c != CLEAN
+                       and all(k in axes and axes[k].factor == "camera_pose" for k in json.loads(c))})
+        if held:
+            out.append((protocol, task, held))
+    return out
 
 
 def _holds_vision_constant(factor) -> bool:

@@ -1,5 +1,7 @@
 """The claims' tests (m3l_eval.report.claims) on stores and curves whose truth is known."""
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -117,3 +119,68 @@ def test_claims_markdown_says_when_claim_e_cannot_be_tested_yet(tmp_path):
     assert "(a) insertion, vision, mean action: holds." in text
     assert "(e) insertion_v1: not tested yet.** No finished learning curves of qi2023, vision-mae, touch-mae" in text
     assert "No claim can be tested" in "\n".join(claims.claims_markdown([], None, [], 0.05, "insertion_v1"))
+
+
+# ---- (d): camera pose on the egg --------------------------------------------------------------------------
+
+CAMERA_TOML = """name = "simcamera"
+description = "simulated"
+task = "hand_egg"
+episodes = {episodes}
+first_seed = 40000
+
+[axes.azimuth]
+factor = "camera_pose"
+axis = "azimuth"
+levels = [0.0, -20.0, 20.0]
+
+[axes.colour]
+factor = "object_colour"
+levels = ["train", "heldout"]
+"""
+POSES = ('{"azimuth":-20.0}', '{"azimuth":20.0}')
+CAMERA_CELLS = {CLEAN: ("clean", "0"), POSES[0]: ("azimuth", "-20.0"), POSES[1]: ("azimuth", "20.0"),
+                '{"colour":"heldout"}': ("colour", '"heldout"')}
+
+
+def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40):
+    from m3l_eval.report.paper import _camera_pose_panels
+
+    store = tmp_path / "camera.sqlite"
+    colour = '{"colour":"heldout"}'
+    rates = {"m3l-vision": {CLEAN: 0.8, **dict(zip(POSES, vision_held)), colour: 0.0},
+             "vision-mae": {CLEAN: 0.8, **dict(zip(POSES, mae_held)), colour: 0.0}}
+    fill_store(store, rates, seeds_per_method={m: seeds for m in rates}, episodes=episodes, seed_sd=0.02, rng=5,
+               protocol_text=CAMERA_TOML.format(episodes=episodes), protocol="simcamera", task="hand_egg",
+               cells=CAMERA_CELLS, first_seed=40000)
+    with ResultsStore(store) as s:
+        episodes_frame, runs, _ = read_store_frames(s)
+    panels = _camera_pose_panels(analyse(episodes_frame, runs))
+    # The colour cell moves no camera, so it is not one of (d)'s poses (it would drag both drops to 0.8).
+    assert panels == [("simcamera", "hand_egg", sorted(POSES))]
+    return claims.camera_claims(episodes_frame, panels)
+
+
+def test_claim_d_holds_when_vision_mae_loses_the_held_out_poses_and_m3l_vision_does_not(tmp_path):
+    (test,) = _camera_tests(tmp_path, (0.8, 0.75), (0.3, 0.2))
+    assert test.claim == "d" and test.method == "m3l-vision" and test.baseline == "vision-mae"
+    assert test.verdict == claims.HOLDS and test.seeds_m3l == 3 and test.seeds_other == 3
+    # vision-mae's drop (0.5 + 0.6) / 2 minus m3l-vision's (0 + 0.05) / 2: about 0.525.
+    assert test.low < 0.525 < test.high
+    # Beside it, the level the drops sit on: each method's success over the held-out poses (true 77.5 % and 25 %).
+    held = dict(re.findall(r"(m3l-vision|vision-mae) (\d+)%", test.note))
+    assert abs(int(held["m3l-vision"]) - 77.5) < 8 and abs(int(held["vision-mae"]) - 25) < 8
+
+
+def test_claim_d_with_one_seed_a_method_bounds_these_policies_and_is_not_tested(tmp_path):
+    (test,) = _camera_tests(tmp_path, (0.8, 0.8), (0.8, 0.8), seeds=1, episodes=150)
+    assert test.verdict == claims.NOT_TESTED and np.isnan(test.p) and "bootstrap" in test.interval
+    assert test.low <= 0.0 <= test.high
+    text = "\n".join(claims.claims_markdown([test], None, [], 0.05))
+    assert "(d) hand_egg, camera pose, mean action: not tested.**" in text and "m3l-vision 1 seed (" in text
+
+
+def test_claims_markdown_says_when_claim_d_cannot_be_tested_yet(tmp_path):
+    noise = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2))
+    text = "\n".join(claims.claims_markdown(noise, None, [], 0.05))
+    assert "(d) hand_egg: not tested yet.** No camera-pose episodes of both m3l-vision and vision-mae" in text

@@ -159,6 +159,11 @@ def test_the_readme_states_each_claim_with_its_test(paper):
     text = (out / "README.md").read_text()
     claims = pd.read_csv(out / "claims.csv")
     # One training seed a method: claim (a) is named on each noise task but not tested at the method level.
-    assert set(claims["task"]) == {"insertion", "door"} and set(claims["verdict"]) == {"not tested"}
+    noise = claims[claims["claim"] == "a"]
+    assert set(noise["task"]) == {"insertion", "door"} and set(noise["verdict"]) == {"not tested"}
     assert "## Claims" in text and "(a) insertion, vision, mean action: not tested." in text
+    # Claim (d) reads the egg's camera-pose cells: two seeds a method, so a Welch test, on equal true rates.
+    (camera,) = claims[claims["claim"] == "d"].itertuples()
+    assert camera.task == "hand_egg" and camera.method == "m3l-vision" and camera.verdict == "not shown"
+    assert "(d) hand_egg, camera pose, mean action: not shown.** m3l-vision loses less than vision-mae" in text
     assert text.index("## Claims") < text.index("## Not made") if "## Not made" in text else True
