@@ -3,8 +3,9 @@
 A figure whose data is absent is skipped with a line saying what is missing; one drawn from part
 of its data (e.g. a comparison method without episodes) says what it lacks in its caption, and a
 method the store holds that a figure leaves out is named in its caption with the reason. Every
-figure draws one interval kind for all its methods (:mod:`m3l_eval.report.intervals`), named in its
-legend and caption and in its CSV's ``interval_kind`` column. The folder's figures.json records the
+figure draws one interval kind for all the methods it compares (:mod:`m3l_eval.report.intervals`;
+Fig. 15 one per task, since its panels compare methods within a task), named in its legend and caption and
+in its CSV's ``interval_kind`` column. The folder's figures.json records the
 store the figures were drawn from (:mod:`m3l_eval.report.folders`).
 
 * Fig. 10: insertion learning curves, M3L vs the baselines (checkpoints' curve CSVs).
@@ -161,7 +162,8 @@ def write_paper_figures(out, episodes: pd.DataFrame, runs: pd.DataFrame | None, 
         lines += ["Made with:", "", f"    {command}", ""]
     lines += ["Each figure is saved as PNG and PDF, laid out at a paper's column (3.3 in) or page (7 in) width, with "
               "the CSV of the numbers it draws (its interval_kind column names the interval). Intervals are at "
-              f"{level:.0%}; a figure gives every method the same kind of interval, said in its caption.", ""]
+              f"{level:.0%}; a figure gives the methods it compares the same kind of interval, said in its caption "
+              "(Fig. 15 one per task).", ""]
     for f in writer.result.figures:
         lines += [f"## {f.name}", "", f"![{f.name}]({f.name}.png)", "", f.caption, ""]
     lines += claims.claims_markdown(tests, budget, unfinished, alpha, insertion)
@@ -360,7 +362,9 @@ def _fig15(writer, a, made, skip):
         skip("fig15", "needs hand_egg / hand_pen episodes of m3l (and m3l-vision, vision-mae) in a clean cell and in "
                       "camera-pose or colour cells (`m3l-eval camera-pose`, `m3l-eval pen-colour`)")
         return
-    data = one_kind(data, a.band_min_seeds)
+    # One interval kind per task: a panel compares methods within its task only, so one-seed egg
+    # policies must not force the pooled interval onto the pen's seed-level ones.
+    data = pd.concat([one_kind(group, a.band_min_seeds) for _, group in data.groupby("task", sort=True)])
     data = data.assign(panel_row=["in-domain" if c == CLEAN else "generalization" for c in data["cell"]],
                        panel_col=data["task"].map({"hand_egg": "egg", "hand_pen": "pen"}))
     data = data[["panel_row", "panel_col", "protocol", "task", "method", MODE, "cell", "condition", "episodes", "seeds",
@@ -370,13 +374,22 @@ def _fig15(writer, a, made, skip):
     absent_tasks = [name for task, name in (("hand_egg", "egg"), ("hand_pen", "pen")) if name not in cols]
     writer.figure(fig, "fig15_egg_pen", data,
                   "Fig. 15: success in the training condition (top) and each held-out camera pose / object colour "
-                  f"(bottom); {interval_caption(data, a.level, a.band_min_seeds, 'whiskers')}."
+                  f"(bottom); {_fig15_intervals(data, cols, a)}."
                   + _missing_methods(data["method"], FIG15_METHODS, "no hand episodes in this store")
                   + (f" No {' or '.join(absent_tasks)} panels: no episodes of "
                      f"{' or '.join('hand_' + t for t in absent_tasks)} in this store." if absent_tasks else "")
                   + _left_out(hand["method"], FIG15_METHODS, "Fig. 15 compares m3l, m3l-vision and vision-mae"),
                   "paper")
     made("fig15")
+
+
+def _fig15_intervals(data: pd.DataFrame, cols: list[str], a) -> str:
+    """The caption's interval sentence: one for the figure when its tasks draw the same kind, else one
+    per task column."""
+    if data["interval_kind"].nunique() == 1:
+        return interval_caption(data, a.level, a.band_min_seeds, "whiskers")
+    return "; ".join(f"{col} {interval_caption(data[data['panel_col'] == col], a.level, a.band_min_seeds, 'whiskers')}"
+                     for col in cols)
 
 
 def _constant_vision(writer, a, made, skip):

@@ -299,12 +299,17 @@ def draw_bars(ax, data: pd.DataFrame, conditions: list[str] | None = None) -> di
     return handles
 
 
-def _bar_legend(fig, handles: dict, data: pd.DataFrame, level: float) -> None:
+def _bar_legend(fig, handles: dict, data: pd.DataFrame, level: float, by: str | None = None) -> None:
+    """The bars' legend with the whiskers' interval; ``by``: a column whose groups (panel columns
+    that compare nothing across them) may each draw their own kind, then named one entry each."""
     labels, items = list(handles), list(handles.values())
-    kind = _kind(data)
-    if kind != NONE:
-        items.append(Line2D([], [], color="black", lw=0.7, marker="_", ms=6))
-        labels.append(interval_legend(kind, level, "whiskers"))
+    groups = ([("", data)] if by is None or data["interval_kind"].nunique() <= 1 else
+              [(f"{name}: ", group) for name, group in data.groupby(by, sort=False)])
+    for prefix, group in groups:
+        kind = _kind(group)
+        if kind != NONE:
+            items.append(Line2D([], [], color="black", lw=0.7, marker="_", ms=6))
+            labels.append(prefix + interval_legend(kind, level, "whiskers"))
     if (data.get("seeds", pd.Series(dtype=int)) > 1).any():
         items.append(Line2D([], [], ls="none", marker="o", ms=2.2, mfc="white", mec="black", mew=0.5))
         labels.append("dots: each training seed")
@@ -322,7 +327,8 @@ def plot_generalization(gen: pd.DataFrame, level: float = 0.95) -> plt.Figure:
 
 @_styled
 def plot_bar_panels(data: pd.DataFrame, rows: list[str], cols: list[str], level: float = 0.95) -> plt.Figure:
-    """A grid of :func:`draw_bars` panels: ``data`` has columns panel_row, panel_col plus the bar columns."""
+    """A grid of :func:`draw_bars` panels: ``data`` has columns panel_row, panel_col plus the bar columns;
+    each panel column may draw its own interval kind (the legend then names each)."""
     width = COLUMN_WIDTH if len(cols) == 1 else PAGE_WIDTH
     fig, axs = plt.subplots(len(rows), len(cols), figsize=(width, 0.4 + 1.9 * len(rows)), squeeze=False,
                             layout="constrained")
@@ -339,7 +345,7 @@ def plot_bar_panels(data: pd.DataFrame, rows: list[str], cols: list[str], level:
                 for label, handle in draw_bars(ax, panel).items():
                     handles.setdefault(label, handle)
             ax.set_title(f"{c}: {r}" if len(rows) > 1 or len(cols) > 1 else c)
-    _bar_legend(fig, handles, data, level)
+    _bar_legend(fig, handles, data, level, by="panel_col")
     return fig
 
 

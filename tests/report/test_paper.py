@@ -167,3 +167,22 @@ def test_the_readme_states_each_claim_with_its_test(paper):
     assert camera.task == "hand_egg" and camera.method == "m3l-vision" and camera.verdict == "not shown"
     assert "(d) hand_egg, camera pose, mean action: not shown.** m3l-vision loses less than vision-mae" in text
     assert text.index("## Claims") < text.index("## Not made") if "## Not made" in text else True
+
+
+def test_fig15_draws_one_interval_kind_per_task_so_one_seed_eggs_leave_the_pens_seed_level(tmp_path):
+    store = tmp_path / "s.sqlite"
+    fill_store(store, {m: {"{}": 0.9, '{"azimuth":20.0}': 0.5} for m in METHODS}, episodes=10, protocol="camera_pose",
+               task="hand_egg", protocol_text=CAMERA, cells=CAMERA_CELLS, first_seed=0)  # one seed a method
+    fill_store(store, {m: {"{}": 0.9, '{"colour":"red"}': 0.5, '{"constant_vision":"initial"}': 0.2} for m in METHODS},
+               episodes=10, protocol="pen_colour", task="hand_pen", protocol_text=PEN, cells=PEN_CELLS, first_seed=0,
+               seeds_per_method={m: 2 for m in METHODS}, rng=4, seed_sd=0.2)
+    with ResultsStore(store) as s:
+        episodes, runs, policies = read_store_frames(s)
+    out = tmp_path / "paper"
+    write_paper_figures(out, episodes, runs, policies, render=False, log=lambda *_: None)
+    fig15 = pd.read_csv(out / "fig15_egg_pen.csv")
+    assert fig15.groupby("task")["interval_kind"].unique().map(list).to_dict() == {"hand_egg": ["pooled"],
+                                                                                  "hand_pen": ["seed"]}
+    readme = (out / "README.md").read_text()
+    caption = re.search(r"^Fig\. 15: .*$", readme, flags=re.M).group(0)
+    assert f"egg whiskers: 95% {CAPTION_WORDS['pooled'][:6]}" in caption and "pen whiskers: 95% seed-level" in caption
