@@ -1,0 +1,46 @@
+"""The training campaigns' scripts (tools/*_runs.sh) run the configuration their design notes fixed:
+each listed command parses as `m3l-eval train` and resolves to the values of that rule."""
+
+import shlex
+import subprocess
+from pathlib import Path
+
+from m3l_eval.cli import build_parser
+from m3l_eval.train.config import prepare_run
+from m3l_eval.train.presets import MODEL_KEYS, preset
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _runs(script: str, tmp_path) -> list:
+    """(method, seed, resolved config, checkpoint path) of each command the script lists."""
+    listed = subprocess.run([str(ROOT / "tools" / script), "list"], capture_output=True, text=True, check=True)
+    runs = []
+    for line in listed.stdout.splitlines():
+        words = shlex.split(line)
+        assert words[:2] == ["m3l-eval", "train"] and "--resume" in words, line
+        args = build_parser().parse_args(words[1:])
+        # Resolved as a fresh run would be (the real checkpoint may be mid-run): the path only names it.
+        run = prepare_run(args.task, args.method, args.seed, preset_name=args.preset, steps=args.steps,
+                          out=tmp_path / Path(args.out).name, sets=args.set)
+        runs.append((args.method, args.seed, run.cfg, args.out))
+    return runs
+
+
+def test_the_egg_pixel_runs_take_the_session_16_rule(tmp_path):
+    runs = _runs("hand_egg_runs.sh", tmp_path)
+    assert [(m, s) for m, s, _, _ in runs] == [("m3l", 0), ("m3l-vision", 0), ("vision-mae", 0)]
+    for method, seed, cfg, out in runs:
+        # The state policy's PPO values (the paper's Table 1) and budget, the `cpu` preset's model.
+        assert (cfg.n_envs, cfg.rollout, cfg.batch_size, cfg.epochs, cfg.lr) == (8, 32768, 512, 10, 1e-4)
+        assert cfg.total_steps == 6_029_312
+        model = preset("cpu", "hand_egg", method)
+        assert all(getattr(cfg, k) == getattr(model, k) for k in MODEL_KEYS)
+        assert out == f"training/hand_egg-{method}-s{seed}.safetensors"
+
+
+def test_the_insertion_v1_runs_share_one_configuration_and_budget(tmp_path):
+    runs = _runs("insertion_v1_runs.sh", tmp_path)  # session 13's: the cpu preset with lr 1e-3, 851,968 steps
+    assert len(runs) == 12 and len({(m, s) for m, s, _, _ in runs}) == 12
+    for method, _, cfg, _ in runs:
+        assert cfg == preset("cpu", "insertion_v1", method, total_steps=851_968, lr=1e-3)
