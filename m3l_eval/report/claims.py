@@ -324,33 +324,38 @@ def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
 
+def _bullet(t: ClaimTest) -> str:
+    interval = f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else "(no interval)"
+    p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
+    note = f" {t.note[0].upper()}{t.note[1:]}." if t.note else ""
+    return (f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} {interval}; "
+            f"{p}. Per training seed ({_MEASURE[t.claim]}, points): {t.method} {_seeds(t.seeds_m3l)} ({t.values_m3l}), "
+            f"{t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{note}")
+
+
 def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[str], alpha: float,
                     learning_task: str | None = None) -> list[str]:
     """The README's lines: one bullet per tested comparison, effect in percentage points; a line for
-    claim (e) on ``learning_task`` when no baseline's curves allow it."""
+    claim (d), and for (e) on ``learning_task``, when the data allow no test of it yet."""
     lines = ["## Claims", "",
              "Each claim of the paper that these data can test, with the test fixed before the data were seen "
-             "(`docs/design-notes.md`, \"Session 15\"). Effects are in percentage points, positive in the claim's "
+             "(`docs/design-notes.md`, \"Session 15\"; (d): \"Session 16\"). Effects are in percentage points, positive in the claim's "
              f"direction; a claim holds where its Holm-adjusted p is at most {alpha:g} with that sign. Every number "
              "is in `claims.csv`.", ""]
     if not tests:
         return lines + ["No claim can be tested: the store has no noise episodes of m3l and e2e on one task, no "
                         f"camera-pose episodes of {CAMERA_METHOD} and {CAMERA_BASELINE}, and no finished learning "
                         "curves of m3l and a Fig. 10/11 baseline.", ""]
-    tests = sorted(tests, key=lambda t: t.claim)  # (a) on every task, then (d), then (e)
-    for t in tests:
-        interval = (f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else
-                    "(no interval)")
-        p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
-        lines.append(f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} "
-                     f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, points): {t.method} {_seeds(t.seeds_m3l)} "
-                     f"({t.values_m3l}), {t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{' ' + t.note[0].upper() + t.note[1:] + '.' if t.note else ''}")
-    if not any(t.claim == "d" for t in tests):
-        lines.append(f"- **(d) hand_egg: not tested yet.** No camera-pose episodes of both {CAMERA_METHOD} and "
-                     f"{CAMERA_BASELINE} in the store.")
-    if learning_task and not any(t.claim == "e" for t in tests):
-        lines.append(f"- **(e) {learning_task}: not tested yet.** No finished learning curves of "
-                     f"{', '.join(LEARNING_BASELINES)} beside m3l's among the store's policies.")
+    waiting = {"d": f"- **(d) hand_egg: not tested yet.** No camera-pose episodes of both {CAMERA_METHOD} and "
+                    f"{CAMERA_BASELINE} in the store.",
+               "e": (f"- **(e) {learning_task}: not tested yet.** No finished learning curves of "
+                     f"{', '.join(LEARNING_BASELINES)} beside m3l's among the store's policies.") if learning_task else None}
+    for claim in ("a", "d", "e"):  # (a) on every task, then (d), then (e); a claim with no test says why
+        mine = [t for t in tests if t.claim == claim]
+        if not mine and waiting.get(claim):
+            lines.append(waiting[claim])
+        for t in mine:
+            lines.append(_bullet(t))
     if budget is not None and any(t.claim == "e" for t in tests):
         lines += ["", f"Learning areas are over the first {budget:,} env steps, the shortest finished run's."]
     if left_out:

@@ -118,6 +118,8 @@ def test_claims_markdown_says_when_claim_e_cannot_be_tested_yet(tmp_path):
     text = "\n".join(claims.claims_markdown(noise + learning, budget, left_out, 0.05, "insertion_v1"))
     assert "(a) insertion, vision, mean action: holds." in text
     assert "(e) insertion_v1: not tested yet.** No finished learning curves of qi2023, vision-mae, touch-mae" in text
+    # In the claims' order, each waiting claim where its tests would stand.
+    assert text.index("(a) insertion,") < text.index("(d) hand_egg: not tested yet") < text.index("(e) insertion_v1:")
     assert "No claim can be tested" in "\n".join(claims.claims_markdown([], None, [], 0.05, "insertion_v1"))
 
 
