@@ -9,6 +9,7 @@ import pytest
 from m3l_eval.report import claims
 from m3l_eval.report.analysis import analyse
 from m3l_eval.report.build import read_store_frames
+from m3l_eval.report.paper import _camera_pose_panels
 from m3l_eval.store import ResultsStore
 from simstore import fill_store
 
@@ -146,8 +147,6 @@ CAMERA_CELLS = {CLEAN: ("clean", "0"), POSES[0]: ("azimuth", "-20.0"), POSES[1]:
 
 
 def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40):
-    from m3l_eval.report.paper import _camera_pose_panels
-
     store = tmp_path / "camera.sqlite"
     colour = '{"colour":"heldout"}'
     rates = {"m3l-vision": {CLEAN: 0.8, **dict(zip(POSES, vision_held)), colour: 0.0},
