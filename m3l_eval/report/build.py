@@ -496,7 +496,7 @@ def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> No
         kind = plots.learning_band_kind(rows)
         writer.figure(fig, f"learning_curves_{slug(task)}", rows,
                       f"Learning curves on {task} from the checkpoints' curve CSVs; thin = one training seed, thick "
-                      f"= mean over seeds at shared steps; " + learning_band_text(kind)
+                      f"= mean over seeds; " + learning_band_text(kind)
                       + "; runs of one method with different hyper-parameters (named in the legend) are separate "
                         "groups", "learning", kind=kind)
 
@@ -504,7 +504,8 @@ def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> No
 def learning_band_text(kind: str) -> str:
     if kind == NONE:
         return ("no bands: methods with several seeds show each seed as a thin line, so no method gets a "
-                "per-run interval the others lack")
+                "per-run interval the others lack, and their mean thick (each seed read between its own "
+                "evaluations by linear interpolation where the seeds' schedules differ)")
     return "band = 95 % Wilson interval on each evaluation's episodes (every group is one training seed)"
 
 

@@ -405,7 +405,13 @@ def plot_learning_curves(curves: pd.DataFrame, panels: str | None = None) -> plt
         if key is not None:
             ax.set_title(str(key))
     axs[0][0].set_ylabel("success rate")
-    labels, items = list(handles), list(handles.values())
+    # One legend entry a group; its dashed training line shares its colour, so one key names them all
+    # (an entry each made a one-column figure's legend taller than its plot).
+    labels = [label for label, line in handles.items() if line.get_linestyle() != "--"]
+    items = [handles[label] for label in labels]
+    if len(labels) < len(handles):
+        items.append(Line2D([], [], color="0.35", lw=1.0, ls="--"))
+        labels.append("dashed: training episodes (sampled), same colours")
     if band:
         items.append(Patch(facecolor="0.5", alpha=0.3, linewidth=0))
         labels.append("band: 95% Wilson on each evaluation's episodes")
@@ -450,10 +456,21 @@ def _draw_learning_group(ax, rows: pd.DataFrame, method: str, label: str, marker
 
 
 def mean_learning_curve(rows: pd.DataFrame) -> pd.DataFrame:
-    """Mean evaluation success over seeds at the env steps every seed evaluated."""
-    per_seed = rows.pivot_table(index="env_steps", columns="training_seed", values="eval_success_rate")
-    common = per_seed.dropna()
-    return pd.DataFrame({"env_steps": common.index.to_numpy(), "eval_success_rate": common.mean(axis=1).to_numpy()})
+    """Mean evaluation success over seeds, at every env step any seed evaluated within the span all of
+    them cover. Seeds need not share a schedule (a resumed run's evaluations can fall on other steps), so
+    each seed's curve is read between its own evaluations by linear interpolation; at a step a seed
+    evaluated, its own value is used."""
+    evals = rows.assign(eval_success_rate=pd.to_numeric(rows["eval_success_rate"], errors="coerce"))
+    evals = evals.dropna(subset=["eval_success_rate"]).sort_values("env_steps")
+    curves = [(one["env_steps"].to_numpy(float), one["eval_success_rate"].to_numpy(float))
+              for _, one in evals.groupby("training_seed")]
+    if not curves:
+        return pd.DataFrame({"env_steps": [], "eval_success_rate": []})
+    first, last = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+    steps = np.unique(np.concatenate([x for x, _ in curves]))
+    steps = steps[(steps >= first) & (steps <= last)]
+    mean = np.mean([np.interp(steps, x, y) for x, y in curves], axis=0)
+    return pd.DataFrame({"env_steps": steps.astype(np.int64), "eval_success_rate": mean})
 
 
 # ---- observations ---------------------------------------------------------------------------------

@@ -83,26 +83,30 @@ def evaluate_agent(agent, info: PolicyInfo, task: str, episodes: int, device: st
 
 
 
-def _drop_curve_rows_after(path: Path, step: int) -> float:
+def _resume_curve(path: Path, step: int) -> tuple[float, int | None]:
     """A run killed without saving (SIGKILL, power) wrote curve rows for updates its checkpoint does
     not hold; the resume redoes those updates, so their rows go: one row per update, wall time rising.
     Returns the last kept row's wall time (0 for none): it can exceed the checkpoint's, which was saved
-    before that step's evaluation ran, and the resumed rows must not go back in time."""
+    before that step's evaluation ran, and the resumed rows must not go back in time. And the step of
+    the last kept evaluation (None for none): the resumed run evaluates eval_every steps after it, as
+    the run would have without the stop."""
     with open(path, newline="") as handle:
         reader = csv.DictReader(handle)
         fields, rows = reader.fieldnames, list(reader)
     kept = [r for r in rows if r.get("env_steps") and float(r["env_steps"]) <= step]
     walls = [float(r["wall_time_s"]) for r in kept if r.get("wall_time_s")]
     last_wall = walls[-1] if walls else 0.0
+    evaluated = [int(float(r["env_steps"])) for r in kept if r.get("eval_success_rate")]
+    last_eval = evaluated[-1] if evaluated else None
     if fields is None or len(kept) == len(rows):
-        return last_wall
+        return last_wall, last_eval
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
         writer.writerows(kept)
     os.replace(tmp, path)
-    return last_wall
+    return last_wall, last_eval
 
 def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
@@ -176,7 +180,10 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     bar = _progress(progress, cfg.total_steps, global_step, out.name)
     curve_exists = paths["curve"].is_file() and resume
     if curve_exists:
-        wall_before = max(wall_before, _drop_curve_rows_after(paths["curve"], global_step))
+        last_wall, last_logged_eval = _resume_curve(paths["curve"], global_step)
+        wall_before = max(wall_before, last_wall)
+        if last_logged_eval is not None:
+            last_eval = last_logged_eval
 
     def save(step: int, losses: dict) -> None:
         wall = wall_before + time.time() - start

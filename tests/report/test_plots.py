@@ -227,6 +227,25 @@ def test_learning_curve_lines_are_the_csv_values():
     plots.plt.close(fig)
 
 
+def test_seeds_on_shifted_evaluation_schedules_are_averaged_at_every_step_not_only_shared_ones():
+    # A resumed run can evaluate on other steps than its sibling; the mean must not skip from the last
+    # shared step to the end (it did: a straight line over half the run).
+    rows = [{"task": "insertion", "method": "m3l", "training_seed": seed, "env_steps": step, "eval_success_rate": rate,
+             "eval_ci_low": np.nan, "eval_ci_high": np.nan}
+            for seed, points in ((0, [(0, 0.0), (100, 0.4), (200, 0.8), (300, 0.6)]),
+                                 (1, [(0, 0.2), (150, 0.5), (250, 0.9)]))
+            for step, rate in points]
+    rows.append({"task": "insertion", "method": "m3l", "training_seed": 1, "env_steps": 200,
+                 "eval_success_rate": np.nan, "eval_ci_low": np.nan, "eval_ci_high": np.nan})  # a training row
+    mean = plots.mean_learning_curve(pd.DataFrame(rows))
+    # Every step either seed evaluated, up to the last step both reach (250); each seed interpolated.
+    assert mean["env_steps"].tolist() == [0, 100, 150, 200, 250]
+    seed0 = np.interp([0, 100, 150, 200, 250], [0, 100, 200, 300], [0.0, 0.4, 0.8, 0.6])
+    seed1 = np.interp([0, 100, 150, 200, 250], [0, 150, 250], [0.2, 0.5, 0.9])
+    assert np.allclose(mean["eval_success_rate"], (seed0 + seed1) / 2)
+    assert np.isclose(mean["eval_success_rate"].iloc[2], (0.6 + 0.5) / 2)
+
+
 def test_runs_of_one_method_with_different_hyperparameters_are_not_averaged_as_seeds():
     rows = [{"task": "insertion", "method": "m3l", "training_seed": seed, "variant": variant, "env_steps": step,
              "eval_success_rate": rate, "eval_ci_low": np.nan, "eval_ci_high": np.nan}

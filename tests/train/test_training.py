@@ -315,6 +315,41 @@ def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeyp
     assert signal.getsignal(signal.SIGTERM) is before  # back to what it was
 
 
+def test_a_stopped_and_resumed_run_evaluates_on_the_schedule_of_one_that_never_stopped(tmp_path, monkeypatch):
+    # The resume used to restart the schedule from the last multiple of eval_every, so every resumed run
+    # of the campaign evaluated on other steps than its siblings, and a stop just before a due
+    # evaluation left a gap of twice eval_every.
+    import m3l_eval.train.ppo as ppo
+
+    real = ppo.make_vec_env
+    calls = {"steps": 0}
+
+    def interrupting(*args, **kwargs):
+        envs = real(*args, **kwargs)
+        step = envs.step
+
+        def counted(action):
+            calls["steps"] += 1
+            if calls["steps"] == 5 * 128 + 5:  # in the sixth rollout: the checkpoint holds step 1,280
+                raise KeyboardInterrupt
+            return step(action)
+
+        envs.step = counted
+        return envs
+
+    monkeypatch.setattr(ppo, "make_vec_env", interrupting)
+    out = tmp_path / "run.safetensors"
+    # Updates every 256 steps; evaluations at 0, then the first update 600 or more steps after the last.
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=600, eval_episodes=1, checkpoint_every=10**9)
+    with pytest.raises(KeyboardInterrupt):
+        train("insertion", "e2e", 0, cfg, out, progress=False, log=lambda *_: None)
+    assert read_metadata(out)["env_steps"] == 1280
+    train("insertion", "e2e", 0, cfg, out, resume=True, progress=False, log=lambda *_: None)
+    evaluated = [int(row["env_steps"]) for row in _curve(out) if row["eval_success_rate"]]
+    assert evaluated == [0, 768, 1536, 2048]  # as without the stop (the old rule gave 0, 768, 2048)
+
+
 def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(tmp_path, monkeypatch,
                                                                                  default_sigint):
     import signal
