@@ -278,14 +278,11 @@ def _raise_keyboard_interrupt():
     raise KeyboardInterrupt
 
 
-@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
-def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeypatch, stop):
-    """Ctrl-C, or SIGTERM (`kill PID`, which stops a run the same way), in a rollout."""
-    import signal
-
+def _stop_at_vector_step(monkeypatch, n: int, send) -> None:
+    """Training's vector envs call ``send`` (a Ctrl-C or a SIGTERM) at their n-th step, counted over
+    every vector env the test makes, once."""
     import m3l_eval.train.ppo as ppo
 
-    send = _raise_keyboard_interrupt if stop == "ctrl-c" else lambda: signal.raise_signal(signal.SIGTERM)
     real = ppo.make_vec_env
     calls = {"steps": 0}
 
@@ -295,7 +292,7 @@ def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeyp
 
         def counted(action):
             calls["steps"] += 1
-            if calls["steps"] == 128 + 5:  # 5 steps into the second rollout (2 envs x 128 steps each)
+            if calls["steps"] == n:
                 send()
             return step(action)
 
@@ -303,6 +300,15 @@ def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeyp
         return envs
 
     monkeypatch.setattr(ppo, "make_vec_env", interrupting)
+
+
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
+def test_a_stop_between_updates_saves_the_last_finished_update(tmp_path, monkeypatch, stop):
+    """Ctrl-C, or SIGTERM (`kill PID`, which stops a run the same way), in a rollout."""
+    import signal
+
+    send = _raise_keyboard_interrupt if stop == "ctrl-c" else lambda: signal.raise_signal(signal.SIGTERM)
+    _stop_at_vector_step(monkeypatch, 128 + 5, send)  # 5 steps into the second rollout (2 envs x 128 steps each)
     out = tmp_path / "run.safetensors"
     cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
     cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
@@ -319,25 +325,7 @@ def test_a_stopped_and_resumed_run_evaluates_on_the_schedule_of_one_that_never_s
     # The resume used to restart the schedule from the last multiple of eval_every, so every resumed run
     # of the campaign evaluated on other steps than its siblings, and a stop just before a due
     # evaluation left a gap of twice eval_every.
-    import m3l_eval.train.ppo as ppo
-
-    real = ppo.make_vec_env
-    calls = {"steps": 0}
-
-    def interrupting(*args, **kwargs):
-        envs = real(*args, **kwargs)
-        step = envs.step
-
-        def counted(action):
-            calls["steps"] += 1
-            if calls["steps"] == 5 * 128 + 5:  # in the sixth rollout: the checkpoint holds step 1,280
-                raise KeyboardInterrupt
-            return step(action)
-
-        envs.step = counted
-        return envs
-
-    monkeypatch.setattr(ppo, "make_vec_env", interrupting)
+    _stop_at_vector_step(monkeypatch, 5 * 128 + 5, _raise_keyboard_interrupt)  # the checkpoint holds 1,280
     out = tmp_path / "run.safetensors"
     # Updates every 256 steps; evaluations at 0, then the first update 600 or more steps after the last.
     cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
