@@ -495,8 +495,7 @@ def _learning_figures(writer: _Writer, policies: pd.DataFrame, curve_dirs) -> No
         fig = plots.plot_learning_curves(rows)
         kind = plots.learning_band_kind(rows)
         writer.figure(fig, f"learning_curves_{slug(task)}", rows,
-                      f"Learning curves on {task} from the checkpoints' curve CSVs; thin = one training seed, thick "
-                      f"= mean over seeds; " + learning_band_text(kind)
+                      f"Learning curves on {task} from the checkpoints' curve CSVs; " + learning_band_text(kind)
                       + "; runs of one method with different hyper-parameters (named in the legend) are separate "
                         "groups", "learning", kind=kind)
 

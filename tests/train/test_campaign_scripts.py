@@ -29,7 +29,7 @@ def _runs(script: str, tmp_path) -> list:
 
 def test_the_egg_pixel_runs_take_the_session_16_rule(tmp_path):
     runs = _runs("hand_egg_runs.sh", tmp_path)
-    assert [(m, s) for m, s, _, _ in runs] == [("m3l", 0), ("m3l-vision", 0), ("vision-mae", 0)]
+    assert [(m, s) for m, s, _, _ in runs] == [("m3l-vision", 0), ("vision-mae", 0), ("m3l", 0)]
     for method, seed, cfg, out in runs:
         # The state policy's PPO values (the paper's Table 1) and budget, the `cpu` preset's model.
         assert (cfg.n_envs, cfg.rollout, cfg.batch_size, cfg.epochs, cfg.lr) == (8, 32768, 512, 10, 1e-4)
