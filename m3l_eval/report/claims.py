@@ -78,8 +78,14 @@ def _verdict(effect: float, p_holm: float, alpha: float) -> str:
     return NOT_SHOWN
 
 
-def _values(values) -> str:
-    return ", ".join(_points(v) for v in values)
+def _values(values, seeds) -> str:
+    """Each training seed's value, labelled with the seed: "s8 +2.8, s9 +0.8"."""
+    return ", ".join(f"s{seed} {_points(v)}" for v, seed in zip(values, seeds))
+
+
+def _training_seeds(episodes: pd.DataFrame, digests) -> list:
+    seed_of = episodes.drop_duplicates("policy_digest").set_index("policy_digest")["training_seed"]
+    return [int(seed_of[d]) if d in seed_of.index and pd.notna(seed_of[d]) else "?" for d in digests]
 
 
 def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
@@ -99,9 +105,12 @@ def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
 # ---- (a) noise ------------------------------------------------------------------------------------------
 
 def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str]) -> pd.Series:
-    """policy_digest -> mean over ``noisy_cells`` of (clean rate - noisy rate) on shared episode seeds."""
+    """policy_digest -> mean over ``noisy_cells`` of (clean rate - noisy rate) on shared episode seeds,
+    in training-seed order (the order the claims print them in)."""
     out = {}
-    for digest, group in episodes.groupby("policy_digest", sort=True):
+    order = ["training_seed", "policy_digest"] if "training_seed" in episodes else ["policy_digest"]
+    for digest in episodes.sort_values(order)["policy_digest"].drop_duplicates():
+        group = episodes[episodes["policy_digest"] == digest]
         clean = group[group["cell"] == CLEAN].set_index("episode_seed")["success"].astype(float)
         drops = []
         for cell in noisy_cells:
@@ -183,7 +192,9 @@ def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, 
     seeds with two or more a method, else a bootstrap over these policies' episode seeds, not tested."""
     mine, other = d[method].to_numpy(), d[baseline].to_numpy()
     base = dict(claim=claim, task=task, baseline=baseline, subject=subject, statement=statement, method=method,
-                seeds_m3l=len(mine), seeds_other=len(other), values_m3l=_values(mine), values_other=_values(other))
+                seeds_m3l=len(mine), seeds_other=len(other),
+                values_m3l=_values(mine, _training_seeds(by[method], d[method].index)),
+                values_other=_values(other, _training_seeds(by[baseline], d[baseline].index)))
     if len(mine) >= 2 and len(other) >= 2:
         iv = welch_difference_interval(other, mine, level)
         test = welch_t_test(other, mine)
@@ -273,6 +284,7 @@ def learning_claims(curves: pd.DataFrame, task: str, *, level: float = 0.95, alp
                 for r in unfinished.itertuples()]
     budget = float(runs["last_step"].min())
     runs = runs.assign(area=[learning_area(r.steps, r.rates, budget) for r in runs.itertuples()])
+    runs = runs.sort_values(["method", "training_seed"], kind="stable")
     m3l = runs[runs["method"] == "m3l"]
     family = []
     for baseline in LEARNING_BASELINES:
@@ -287,7 +299,8 @@ def _learning_test(task, baseline, m3l, other, budget, level) -> dict:
     a, b = m3l["area"].to_numpy(), other["area"].to_numpy()
     statement = ("touch-mae is worse than M3L" if baseline == "touch-mae" else f"M3L learns faster than {baseline}")
     base = dict(claim="e", task=task, subject=baseline, baseline=baseline, statement=statement + f" (training success, first {int(budget):,} steps)",
-                seeds_m3l=len(a), seeds_other=len(b), values_m3l=_values(a), values_other=_values(b))
+                seeds_m3l=len(a), seeds_other=len(b), values_m3l=_values(a, m3l["training_seed"]),
+                values_other=_values(b, other["training_seed"]))
     variants = {m: set(frame["variant"]) for m, frame in (("m3l", m3l), (baseline, other))}
     mixed = [m for m, v in variants.items() if len(v) > 1]
     if mixed:

@@ -74,6 +74,10 @@ def test_cell_table_matches_scipy_intervals_and_per_seed_numbers(store_frames):
         assert row.seeds == len(per_seed) == (4 if row.method == "m3l" else 3)
         assert row.seed_mean == pytest.approx(per_seed.mean())
         assert row.seed_std == pytest.approx(per_seed.std(ddof=1))
+        # seed_rates and training_seeds line up: each listed rate is that training seed's own.
+        own = group.groupby("training_seed")["success"].mean()
+        listed = dict(zip(map(int, row.training_seeds.split(",")), json.loads(row.seed_rates)))
+        assert list(listed) == sorted(listed) and listed == pytest.approx(own.to_dict())
         # The seed interval: Student t on the per-seed rates (scipy), clipped to [0, 1], or the pooled
         # Wilson interval when every seed has the same rate.
         if per_seed.nunique() > 1:
@@ -87,6 +91,17 @@ def test_cell_table_matches_scipy_intervals_and_per_seed_numbers(store_frames):
         assert row.seed_low <= row.seed_mean <= row.seed_high
         assert (row.low, row.high, row.interval) == (row.seed_low, row.seed_high, row.seed_interval)
     assert "seed mean, Student t" in set(cells["interval"])
+
+
+def test_seed_rates_follow_the_training_seeds_not_the_digests(store_frames):
+    episodes, _, _ = store_frames
+    # Seeds numbered against the digests' order (s0's checkpoint now trains with seed 13, s3's with 10).
+    renumbered = episodes.assign(training_seed=13 - episodes["training_seed"])
+    for row in cell_table(renumbered).itertuples():
+        group = renumbered[(renumbered["method"] == row.method) & (renumbered["cell"] == row.cell)]
+        own = group.groupby("training_seed")["success"].mean()
+        seeds = list(map(int, row.training_seeds.split(",")))
+        assert seeds == sorted(own.index) and json.loads(row.seed_rates) == pytest.approx(own.tolist())
 
 
 def test_cells_whose_seeds_all_agree_show_the_pooled_wilson_interval(tmp_path):

@@ -103,6 +103,21 @@ def test_claims_markdown_names_every_test():
     assert claims.claims_frame(tests).columns.tolist() == claims.COLUMNS
 
 
+def test_each_seeds_value_is_printed_with_its_seed_in_seed_order(tmp_path):
+    # Curves listed out of seed order, heights unlike their seeds' order: the text must follow the seeds.
+    curves = pd.concat([_curve("m3l", s, 100_000, h) for s, h in ((10, 0.5), (8, 0.9), (9, 0.7))]
+                       + [_curve("qi2023", s, 100_000, h) for s, h in ((1, 0.2), (0, 0.4))])
+    tests, _, _ = claims.learning_claims(curves, "insertion_v1")
+    (test,) = tests
+    assert re.fullmatch(r"s8 \+\d+\.\d, s9 \+\d+\.\d, s10 \+\d+\.\d", test.values_m3l), test.values_m3l
+    assert [float(v.split()[1]) for v in test.values_m3l.split(", ")] == sorted(
+        [float(v.split()[1]) for v in test.values_m3l.split(", ")], reverse=True)  # 0.9, 0.7, 0.5
+    assert test.values_other.startswith("s0 ") and ", s1 " in test.values_other
+    (noise,) = _noise_tests(tmp_path, (0.9, 0.9, 0.9), (0.6, 0.4, 0.2))
+    assert [v.split()[0] for v in noise.values_m3l.split(", ")] == sorted(
+        [v.split()[0] for v in noise.values_m3l.split(", ")], key=lambda s: int(s[1:]))
+
+
 def test_claims_markdown_says_why_a_one_run_baseline_is_not_tested():
     curves = pd.concat([_curve("m3l", s, 100_000, 0.9) for s in range(2)] + [_curve("qi2023", 0, 100_000, 0.5)])
     tests, budget, left_out = claims.learning_claims(curves, "insertion_v1")
