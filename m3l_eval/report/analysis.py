@@ -230,19 +230,15 @@ def drop_inapplicable(episodes: pd.DataFrame, axes: dict[str, dict[str, AxisInfo
 
 # ---- per cell ---------------------------------------------------------------------------------------
 
-def _checkpoints(group: pd.DataFrame) -> list[tuple[int, pd.DataFrame]]:
-    """(training seed, episodes) per checkpoint, in training-seed order: ``seed_rates`` and
-    ``training_seeds`` list them side by side, so a reader can tell which seed had which rate."""
+def checkpoints(episodes: pd.DataFrame) -> list[tuple[int | None, str, pd.DataFrame]]:
+    """(training seed, policy digest, episodes) per checkpoint, in training-seed order (then digest):
+    the order every per-seed list is printed in, so a reader can tell which seed had which value."""
     parts = []
-    for digest, g in group.groupby("policy_digest", sort=True):
-        seed = g["training_seed"].iloc[0]
-        seed = None if pd.isna(seed) else int(seed)  # a built-in policy (the expert) has none
-        parts.append(((seed is None, seed or 0, digest), seed, g))
-    return [(seed, g) for _, seed, g in sorted(parts, key=lambda part: part[0])]
-
-
-def _per_seed_outcomes(group: pd.DataFrame) -> list[np.ndarray]:
-    return [g["success"].to_numpy(dtype=bool) for _, g in _checkpoints(group)]
+    for digest, g in episodes.groupby("policy_digest", sort=True):
+        seed = g["training_seed"].iloc[0] if "training_seed" in g else None
+        seed = None if seed is None or pd.isna(seed) else int(seed)  # a built-in policy (the expert) has none
+        parts.append(((seed is None, seed or 0, digest), seed, digest, g))
+    return [(seed, digest, g) for _, seed, digest, g in sorted(parts, key=lambda part: part[0])]
 
 
 def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int = BAND_MIN_SEEDS,
@@ -271,7 +267,8 @@ def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int 
         wil = wilson_interval(k, n, level)
         cp = clopper_pearson_interval(k, n, level)
         jef = jeffreys_interval(k, n, level)
-        per_seed = _per_seed_outcomes(group)
+        parts = checkpoints(group)
+        per_seed = [g["success"].to_numpy(dtype=bool) for _, _, g in parts]
         summary = seed_mean_std(per_seed)
         if summary.n_seeds >= 2:
             seed_iv = seed_mean_interval(per_seed, level)
@@ -290,7 +287,7 @@ def cell_table(episodes: pd.DataFrame, level: float = 0.95, band_min_seeds: int 
             "episodes": n, "successes": k, "rate": k / n,
             "wilson_low": wil.low, "wilson_high": wil.high, "cp_low": cp.low, "cp_high": cp.high,
             "jeffreys_low": jef.low, "jeffreys_high": jef.high,
-            "seeds": summary.n_seeds, "training_seeds": ",".join("-" if seed is None else str(seed) for seed, _ in _checkpoints(group)),
+            "seeds": summary.n_seeds, "training_seeds": ",".join("-" if seed is None else str(seed) for seed, _, _ in parts),
             "seed_mean": summary.mean, "seed_std": summary.std, "seed_sem": summary.sem,
             "seed_low": seed_low, "seed_high": seed_high, "seed_interval": seed_interval,
             "seed_rates": json.dumps([round(float(s.mean()), 9) for s in per_seed]),

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-from m3l_eval.report.analysis import CLEAN, MODE
+from m3l_eval.report.analysis import CLEAN, MODE, checkpoints
 from m3l_eval.report.render import fmt_p
 from m3l_eval.stats import holm_adjust, mann_whitney_u_test, welch_difference_interval, welch_t_test
 
@@ -108,9 +108,7 @@ def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str]) -> pd
     """policy_digest -> mean over ``noisy_cells`` of (clean rate - noisy rate) on shared episode seeds,
     in training-seed order (the order the claims print them in)."""
     out = {}
-    order = ["training_seed", "policy_digest"] if "training_seed" in episodes else ["policy_digest"]
-    for digest in episodes.sort_values(order)["policy_digest"].drop_duplicates():
-        group = episodes[episodes["policy_digest"] == digest]
+    for _, digest, group in checkpoints(episodes):
         clean = group[group["cell"] == CLEAN].set_index("episode_seed")["success"].astype(float)
         drops = []
         for cell in noisy_cells:
