@@ -26,10 +26,12 @@ from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
+from m3l_eval.train.allocator import keep_freed_memory
 from m3l_eval.train.checkpoint import CheckpointError, load_agent, obs_to_torch, read_metadata, save_checkpoint
 from m3l_eval.train.interrupts import HeldInterrupt, StopOnTerm
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
+from m3l_eval.train.rollout_storage import RolloutStorage
 from m3l_eval.train.run_files import paths_for, run_files_in_the_way
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
 
@@ -126,6 +128,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
     in_the_way = run_files_in_the_way(out, resume)
     if in_the_way:  # nothing stored is overwritten, and a resume never mixes two runs' curves
         raise CheckpointError(in_the_way)
+    keep_freed_memory()  # the update reuses its memory instead of faulting in fresh pages (train/allocator.py)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
 
@@ -162,8 +165,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
 
     num_steps = cfg.rollout // cfg.n_envs
     batch = num_steps * cfg.n_envs
-    buffers = {k: np.zeros((num_steps, cfg.n_envs, *space[k].shape), dtype=_storage_dtype(space[k].dtype))
-               for k in obs_keys}
+    storage = RolloutStorage(num_steps, cfg.n_envs, space, obs_keys)
     actions = torch.zeros((num_steps, cfg.n_envs, action_dim))
     logprobs, rewards, dones, values = (torch.zeros((num_steps, cfg.n_envs)) for _ in range(4))
     discounted = np.zeros(cfg.n_envs)
@@ -244,8 +246,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             with agent.observing_features():
                 for step in range(num_steps):
                     check_signals()  # a Ctrl-C caught on another thread is acted on here (m3l_eval/signals.py)
-                    for k in obs_keys:
-                        buffers[k][step] = next_obs[k]
+                    storage.put(step, next_obs)
                     dones[step] = next_done
                     with torch.no_grad():
                         obs_t = obs_to_torch(next_obs, obs_keys, device)
@@ -291,7 +292,6 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
             held.hold()
             if device == "cpu":
                 torch.set_num_threads(threads)  # the envs wait during the update: use every core
-            flat = {k: v.reshape(batch, *v.shape[2:]) for k, v in buffers.items()}
             b_actions, b_logprobs = actions.reshape(batch, action_dim), logprobs.reshape(batch)
             b_adv, b_returns = advantages.reshape(batch), returns.reshape(batch)
             stats = {"policy_loss": [], "value_loss": [], "entropy": [], "mae_loss": [], "image_mse": [],
@@ -301,7 +301,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: b
                 for lo in range(0, batch, cfg.batch_size):
                     check_signals()  # runs the held handler: a first Ctrl-C marks itself pending
                     idx = order[lo: lo + cfg.batch_size]
-                    mb = obs_to_torch({k: v[idx] for k, v in flat.items()}, obs_keys, device)
+                    mb = obs_to_torch(storage.minibatch(idx), obs_keys, device)
                     new_logprob, entropy, new_value, aux, aux_info = agent.evaluate_actions(
                         mb, b_actions[idx].to(device), cfg.mae_batch_size)
                     log_ratio = new_logprob - b_logprobs[idx].to(device)
@@ -441,10 +441,6 @@ def _resume(paths, out, agent, optimizer, return_rms, task, method, seed, device
         raise _damaged_state(paths["state"], err) from None
     log(f"resuming {out} at step {global_step}")
     return global_step, wall_before, best_key, recent_success, resumed_rng
-
-
-def _storage_dtype(dtype):
-    return np.uint8 if dtype == np.uint8 else (np.float16 if dtype == np.float32 else dtype)
 
 
 def _flatten_optimizer(state: dict) -> tuple[dict, list]:
