@@ -17,6 +17,7 @@ from m3l_eval.train.checkpoint import check_fits_task, load_agent
 from m3l_eval.train.ppo import read_train_state
 from m3l_eval.train.presets import MODEL_KEYS, PRESETS, TrainConfig, preset
 from m3l_eval.train.run_files import paths_for, run_files_in_the_way
+from m3l_eval.train.run_lock import trainer_of
 
 
 class ConfigError(ValueError):
@@ -72,7 +73,7 @@ def _checked_out(out: Path, resume: bool) -> Path:
         raise ConfigError(f"--out must end in .safetensors (checkpoints are safetensors files), got {out}")
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give a checkpoint file path, e.g. {out / 'run.safetensors'}")
-    in_the_way = run_files_in_the_way(out, resume)
+    in_the_way = trainer_of(out) or run_files_in_the_way(out, resume)  # a live run's files are not in the way
     if in_the_way:
         raise ConfigError(in_the_way)
     return out

@@ -33,6 +33,7 @@ from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
 from m3l_eval.train.rollout_storage import RolloutStorage
 from m3l_eval.train.run_files import paths_for, run_files_in_the_way
+from m3l_eval.train.run_lock import RunLocked, training_lock
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
 
 EVAL_FIRST_SEED = 1_000_000  # evaluation episodes use seeds no training reset draws from
@@ -110,8 +111,18 @@ def _resume_curve(path: Path, step: int) -> tuple[float, int | None]:
     os.replace(tmp, path)
     return last_wall, last_eval
 
-def train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
-          preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
+def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -> Path:
+    """Train the run at `out` (with resume=True, go on where its checkpoint stands), holding it
+    against a second process for as long as it trains (train/run_lock.py). Options: `_train`'s."""
+    try:
+        with training_lock(out):
+            return _train(task, method, seed, cfg, out, **options)
+    except RunLocked as err:
+        raise CheckpointError(str(err)) from None
+
+
+def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
+           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
     spec_task = get_task(task)
     method_spec = get_method(method)
     encoder_cfg, encoder_tensors = None, None

@@ -2,7 +2,8 @@
 
 `<stem>.safetensors` (the last weights), `<stem>.best.safetensors` (the best-evaluated weights),
 `<stem>.train-state.safetensors` (what --resume needs besides the weights) and `<stem>.curve.csv`
-(the learning curve). Given the best file, the same run's files. Pathlib only, so the report
+(the learning curve); `<stem>.lock` only while a process trains it (train/run_lock.py). Given the best
+file, the same run's files. Pathlib only, so the report
 package can use it without importing the training loop.
 """
 
@@ -26,6 +27,12 @@ def paths_for(out: Path) -> dict[str, Path]:
     stem = run_stem(out)
     return {"checkpoint": out, "state": out.with_name(stem + STATE), "curve": out.with_name(stem + ".curve.csv"),
             "best": out.with_name(stem + BEST)}
+
+
+def lock_path(out: Path) -> Path:
+    """The lock a process holds while it trains the run at `out`; not a file of the run's results."""
+    out = Path(out)
+    return out.with_name(run_stem(out) + ".lock")
 
 
 def run_files_in_the_way(out: Path, resume: bool) -> str | None:

@@ -355,3 +355,42 @@ def test_stem_norm_is_refused_by_methods_without_token_stems(tmp_path, capsys, n
     assert main(["train", "--task", "door", "--method", method, "--out", str(out), "--set", "stem_norm=true"]) == 2
     err = _one_line(capsys)
     assert "stem_norm" in err and method in err and not list(tmp_path.iterdir())
+
+
+def _hold_in_another_process(out):
+    """A process that holds the run at `out` as training does, until killed."""
+    import subprocess
+    import sys
+
+    code = ("import sys, time\nfrom m3l_eval.train.run_lock import training_lock\n"
+            f"with training_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(600)\n")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="flock")
+def test_a_run_another_process_trains_is_refused_and_freed_when_that_process_dies(good, tmp_path, capsys):
+    from m3l_eval.train.run_lock import trainer_of, training_lock
+
+    paths = paths_for(good)
+    paths["curve"].write_text("env_steps,eval_success_rate\n64,0.5\n")
+    before = {p: p.read_bytes() for p in paths.values() if p.exists()}
+    holder = _hold_in_another_process(good)
+    try:
+        argv = ["train", "--task", "insertion", "--method", "privileged", "--out", str(good), "--resume"]
+        assert main(argv) == 2
+        err = _one_line(capsys)
+        assert f"is being trained now by process {holder.pid}" in err and "give another --out" in err
+        # The training loop holds the lock itself, so a second one that got past the CLI's check is refused too.
+        cfg = replace(preset("cpu", "insertion", "privileged"), **TINY)
+        with pytest.raises(CheckpointError, match="is being trained now"):
+            train("insertion", "privileged", 0, cfg, good, resume=True, progress=False, log=lambda *_: None)
+        assert {p: p.read_bytes() for p in paths.values() if p.exists()} == before
+    finally:
+        holder.kill()  # SIGKILL: no clean-up runs, the lock file stays behind
+        holder.wait()
+    assert trainer_of(good) is None  # the kernel dropped the dead process's lock
+    with training_lock(good):
+        assert trainer_of(good) is not None
+    assert trainer_of(good) is None

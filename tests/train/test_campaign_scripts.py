@@ -44,3 +44,23 @@ def test_the_insertion_v1_runs_share_one_configuration_and_budget(tmp_path):
     assert len(runs) == 12 and len({(m, s) for m, s, _, _ in runs}) == 12
     for method, _, cfg, _ in runs:
         assert cfg == preset("cpu", "insertion_v1", method, total_steps=851_968, lr=1e-3)
+
+
+def test_each_egg_lane_starts_on_its_own_run_and_skips_one_another_process_trains(tmp_path):
+    import os
+    import sys
+
+    from m3l_eval.train.run_lock import training_lock
+
+    fake = tmp_path / "bin" / "m3l-eval"  # records the run it is asked to train instead of training it
+    fake.parent.mkdir()
+    fake.write_text('#!/bin/sh\necho "trained $*" >> "$M3L_EGG_RUNS_DIR/asked"\n')
+    fake.chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake.parent}:{Path(sys.executable).parent}:{os.environ['PATH']}",
+           "M3L_EGG_RUNS_DIR": str(tmp_path)}
+    with training_lock(tmp_path / "hand_egg-m3l-s0.safetensors"):  # as if lane 1 trained m3l 0 now
+        done = subprocess.run([str(ROOT / "tools" / "hand_egg_runs.sh"), "lane", "2"], env=env, capture_output=True,
+                              text=True, check=True)
+    asked = [line.split(" --method ")[1].split(" --preset")[0] for line in (tmp_path / "asked").read_text().splitlines()]
+    assert asked == ["vision-mae --seed 0", "m3l-vision --seed 0"]  # lane 2: its own first, then the queue's rest
+    assert "skipped, another process trains it" in done.stdout and "hand_egg-m3l-s0" in done.stdout

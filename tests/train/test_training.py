@@ -58,6 +58,12 @@ def test_short_training_improves_return_on_an_easy_task(tmp_path):
     assert first < -25 and last > -15, (first, last)
 
 
+def test_a_finished_run_leaves_its_files_and_no_lock(m3l_run):
+    from m3l_eval.train.run_files import lock_path, paths_for
+
+    assert all(p.is_file() for p in paths_for(m3l_run).values()) and not lock_path(m3l_run).exists()
+
+
 def test_checkpoint_round_trips_bit_for_bit(m3l_run):
     meta = read_metadata(m3l_run)
     assert (meta["task"], meta["method"], meta["training_seed"], meta["env_steps"]) == ("insertion", "m3l", 0, 512)
