@@ -29,7 +29,8 @@ def _runs(script: str, tmp_path) -> list:
 
 def test_the_egg_pixel_runs_take_the_session_16_rule(tmp_path):
     runs = _runs("hand_egg_runs.sh", tmp_path)
-    assert [(m, s) for m, s, _, _ in runs] == [("m3l-vision", 0), ("vision-mae", 0), ("m3l", 0)]
+    assert [(m, s) for m, s, _, _ in runs] == [("m3l-vision", 0), ("vision-mae", 0), ("m3l", 0), ("m3l-vision", 1),
+                                               ("vision-mae", 1)]
     for method, seed, cfg, out in runs:
         # The state policy's PPO values (the paper's Table 1) and budget, the `cpu` preset's model.
         assert (cfg.n_envs, cfg.rollout, cfg.batch_size, cfg.epochs, cfg.lr) == (8, 32768, 512, 10, 1e-4)
@@ -62,5 +63,6 @@ def test_each_egg_lane_starts_on_its_own_run_and_skips_one_another_process_train
         done = subprocess.run([str(ROOT / "tools" / "hand_egg_runs.sh"), "lane", "2"], env=env, capture_output=True,
                               text=True, check=True)
     asked = [line.split(" --method ")[1].split(" --preset")[0] for line in (tmp_path / "asked").read_text().splitlines()]
-    assert asked == ["vision-mae --seed 0", "m3l-vision --seed 0"]  # lane 2: its own first, then the queue's rest
+    # lane 2: its own first, then the rest of the queue from the top
+    assert asked == ["vision-mae --seed 0", "m3l-vision --seed 1", "vision-mae --seed 1", "m3l-vision --seed 0"]
     assert "skipped, another process trains it" in done.stdout and "hand_egg-m3l-s0" in done.stdout
