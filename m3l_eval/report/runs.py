@@ -14,7 +14,7 @@ import pandas as pd
 
 from m3l_eval.report.learning import curve_path_for, hyperparameters, variants
 
-COLUMNS = ["run", "task", "method", "seed", "env steps", "wall time", "steps/s", "last evaluation",
+COLUMNS = ["run", "task", "method", "seed", "env steps", "training now", "wall time", "steps/s", "last evaluation",
            "best evaluation", "training episodes", "entropy", "differs in"]
 
 
@@ -51,11 +51,13 @@ def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> d
 
 
 def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
-    """One row per checkpoint. ``training episodes``: the mean of the last ``window`` logged
+    """One row per checkpoint. ``training now``: "yes" while a process trains the run (its lock is
+    held: `train/run_lock.py`). ``training episodes``: the mean of the last ``window`` logged
     training-episode success rates (sampled actions, each over the last 100 episodes); ``differs
     in``: the hyper-parameters in which a run differs from the other runs of its task and method.
     Raises CheckpointError for a file that is not a policy checkpoint."""
     from m3l_eval.train.checkpoint import read_metadata
+    from m3l_eval.train.run_lock import trainer_of
 
     rows, configs = [], {}
     for path in map(Path, checkpoints):
@@ -68,7 +70,8 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
         wall = float(meta["wall_time_s"])
         rows.append({"run": path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name,
                      "task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
-                     "env steps": f"{meta['env_steps']:,}", "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
+                     "env steps": f"{meta['env_steps']:,}", "training now": "yes" if trainer_of(path) else "",
+                     "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
                      "steps/s": f"{meta['env_steps'] / wall:.0f}" if wall > 0 else "",
                      **_curve_summary(curve, meta["env_steps"], window), "source": str(path)})
         configs[str(path)] = hyperparameters(meta["train_config"])  # the metadata already read

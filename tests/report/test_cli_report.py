@@ -317,9 +317,13 @@ def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys)
     (runs / "insertion-m3l-s1.train-state.safetensors").write_bytes(b"optimizer state")  # what a glob also catches
     best = runs / "insertion-m3l-s1.best.safetensors"  # and the run's best-evaluated checkpoint
     best.write_bytes((runs / "insertion-m3l-s1.safetensors").read_bytes())
-    assert main(["runs", "--csv", "--window", "2", *map(str, sorted(runs.glob("*.safetensors")))]) == 0
+    from m3l_eval.train.run_lock import training_lock
+
+    with training_lock(runs / "insertion-m3l-s1.safetensors"):  # as while a process trains s1
+        assert main(["runs", "--csv", "--window", "2", *map(str, sorted(runs.glob("*.safetensors")))]) == 0
     table = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str).set_index("run")
     assert len(table) == 2  # one row per run
+    assert (table.loc["insertion-m3l-s1", "training now"], table.loc["insertion-m3l-s0", "training now"]) == ("yes", "")
     s1 = table.loc["insertion-m3l-s1"]
     assert (s1["last evaluation"], s1["best evaluation"]) == ("2/20 at 200", "5/20 at 100")  # not the 0.9 at 300
     assert s1["training episodes"] == "25%" and s1["entropy"] == "3.00"  # rows 150 and 200
