@@ -33,7 +33,7 @@ from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
 from m3l_eval.train.rollout_storage import RolloutStorage
 from m3l_eval.train.run_files import paths_for, run_files_in_the_way
-from m3l_eval.train.run_lock import RunLocked, training_lock
+from m3l_eval.train.run_lock import RunLockError, training_lock
 from m3l_eval.train.vec import final_info, final_observation, make_vec_env
 
 EVAL_FIRST_SEED = 1_000_000  # evaluation episodes use seeds no training reset draws from
@@ -117,7 +117,7 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -
     try:
         with training_lock(out):
             return _train(task, method, seed, cfg, out, **options)
-    except RunLocked as err:
+    except RunLockError as err:
         raise CheckpointError(str(err)) from None
 
 

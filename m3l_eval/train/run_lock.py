@@ -21,8 +21,8 @@ except ImportError:  # not POSIX: runs are not locked
     fcntl = None
 
 
-class RunLocked(RuntimeError):
-    """Another process is training this run."""
+class RunLockError(RuntimeError):
+    """The run cannot be held for training: another process trains it, or its folder takes no file."""
 
 
 def _held_by(path: Path) -> str:
@@ -58,20 +58,25 @@ def trainer_of(out) -> str | None:
 
 @contextmanager
 def training_lock(out):
-    """Hold the run at `out` for this process, or raise RunLocked (one sentence) if another holds it."""
+    """Hold the run at `out` for this process, or raise RunLockError (one sentence) if another process
+    holds it or the lock cannot be written."""
     out = Path(out)
     if fcntl is None:
         yield
         return
     path = lock_path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise RunLockError(f"cannot write {path} ({err.strerror or err}); give an --out in a folder this "
+                               "user can write") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise RunLocked(_locked_message(out)) from None
+            raise RunLockError(_locked_message(out)) from None
         # The holder before us may have removed the file between our open and our lock: ours is then
         # a lock on a file nobody else can find. Start again on the file that is there now.
         try:

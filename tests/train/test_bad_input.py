@@ -394,3 +394,12 @@ def test_a_run_another_process_trains_is_refused_and_freed_when_that_process_die
     with training_lock(good):
         assert trainer_of(good) is not None
     assert trainer_of(good) is None
+
+
+def test_train_into_a_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the run's folder would go")
+    out = blocker / "run.safetensors"
+    assert main(["train", "--task", "insertion", "--method", "privileged", "--out", str(out), "--steps", "64"]) == 2
+    assert f"cannot write {blocker / 'run.lock'}" in _one_line(capsys)
+    assert blocker.read_text() == "a file where the run's folder would go"
