@@ -10,6 +10,7 @@ pid, for the message, and goes when the run stops.
 from __future__ import annotations
 
 import os
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -56,6 +57,18 @@ def trainer_of(out) -> str | None:
     return None
 
 
+def _lock_soon(fd: int, tries: int = 5, wait_s: float = 0.05) -> bool:
+    """Take the exclusive lock, waiting out a `trainer_of` probe's momentary shared one."""
+    for attempt in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if attempt + 1 < tries:
+                time.sleep(wait_s)
+    return False
+
+
 @contextmanager
 def training_lock(out):
     """Hold the run at `out` for this process, or raise RunLockError (one sentence) if another process
@@ -72,11 +85,9 @@ def training_lock(out):
         except OSError as err:
             raise RunLockError(f"cannot write {path} ({err.strerror or err}); give an --out in a folder this "
                                "user can write") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        if not _lock_soon(fd):
             os.close(fd)
-            raise RunLockError(_locked_message(out)) from None
+            raise RunLockError(_locked_message(out))
         # The holder before us may have removed the file between our open and our lock: ours is then
         # a lock on a file nobody else can find. Start again on the file that is there now.
         try:
