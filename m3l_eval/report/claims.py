@@ -34,6 +34,7 @@ from m3l_eval.report.render import fmt_p
 from m3l_eval.stats import holm_adjust, mann_whitney_u_test, welch_difference_interval, welch_t_test
 
 HOLDS, OPPOSITE, NOT_SHOWN, NOT_TESTED = "holds", "opposite", "not shown", "not tested"
+AT_THE_FLOOR = "not testable on success"
 NOISE_BASELINE = "e2e"
 LEARNING_BASELINES = ("qi2023", "vision-mae", "touch-mae")
 # A run whose curve stops before this fraction of the longest compared run's is still training.
@@ -209,6 +210,9 @@ def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, 
 # ---- (d) camera pose ------------------------------------------------------------------------------------
 
 CAMERA_METHOD, CAMERA_BASELINE = "m3l-vision", "vision-mae"
+# Below this success in the training view a drop in success cannot show (a policy at 0 % cannot lose):
+# claim (d) is then "not testable on success" whatever its interval (docs/design-notes.md, "Session 21").
+CAMERA_FLOOR = 0.2  # 10 of the sweep's 50 training-view episodes
 
 
 def camera_claims(episodes: pd.DataFrame, panels, *, level: float = 0.95, alpha: float = 0.05) -> list[ClaimTest]:
@@ -226,15 +230,23 @@ def camera_claims(episodes: pd.DataFrame, panels, *, level: float = 0.95, alpha:
                               f"{CAMERA_METHOD} loses less than {CAMERA_BASELINE} under held-out camera poses "
                               f"({len(cells)} poses)", CAMERA_METHOD, CAMERA_BASELINE, cells, by, d, level)
             held = {m: _held_out_rate(by[m], cells) for m in by}
+            trained = {m: _held_out_rate(by[m], [CLEAN]) for m in by}
             extra = (f"success over the held-out poses: {CAMERA_METHOD} {held[CAMERA_METHOD]:.0%}, "
                      f"{CAMERA_BASELINE} {held[CAMERA_BASELINE]:.0%} (untested)")
-            test["note"] = "; ".join(n for n in (test.get("note", ""), extra) if n)
+            floor = ""
+            if min(trained.values()) < CAMERA_FLOOR:
+                test["verdict"] = AT_THE_FLOOR
+                floor = (f"success in the training view is {CAMERA_METHOD} {trained[CAMERA_METHOD]:.0%}, "
+                         f"{CAMERA_BASELINE} {trained[CAMERA_BASELINE]:.0%}: below {CAMERA_FLOOR:.0%}, "
+                         "a drop in success cannot show")
+            test["note"] = "; ".join(n for n in (floor, test.get("note", ""), extra) if n)
             out += _with_holm([test], alpha)
     return out
 
 
 def _held_out_rate(episodes: pd.DataFrame, cells: list[str]) -> float:
-    """The mean over policies of each policy's success over ``cells`` (the level claim (d)'s drop sits on)."""
+    """The mean over policies of each policy's success over ``cells`` (the held-out poses: the level
+    claim (d)'s drop sits on; the training view: where it starts from)."""
     rates = episodes[episodes["cell"].isin(cells)].groupby("policy_digest")["success"].mean()
     return float(rates.mean())
 
@@ -350,7 +362,7 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
     claim (d), and for (e) on ``learning_task``, when the data allow no test of it yet."""
     lines = ["## Claims", "",
              "Each claim of the paper that these data can test, with the test fixed before the data were seen "
-             "(`docs/design-notes.md`, \"Session 15\"; (d): \"Session 16\"). Effects are in percentage points, positive in the claim's "
+             "(`docs/design-notes.md`, \"Session 15\"; (d): \"Session 16\", its success floor \"Session 21\"). Effects are in percentage points, positive in the claim's "
              f"direction; a claim holds where its Holm-adjusted p is at most {alpha:g} with that sign. Every number "
              "is in `claims.csv`.", ""]
     if not tests:

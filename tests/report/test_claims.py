@@ -161,11 +161,11 @@ CAMERA_CELLS = {CLEAN: ("clean", "0"), POSES[0]: ("azimuth", "-20.0"), POSES[1]:
                 '{"colour":"heldout"}': ("colour", '"heldout"')}
 
 
-def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40):
+def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40, clean=0.8):
     store = tmp_path / "camera.sqlite"
     colour = '{"colour":"heldout"}'
-    rates = {"m3l-vision": {CLEAN: 0.8, **dict(zip(POSES, vision_held)), colour: 0.0},
-             "vision-mae": {CLEAN: 0.8, **dict(zip(POSES, mae_held)), colour: 0.0}}
+    rates = {"m3l-vision": {CLEAN: clean, **dict(zip(POSES, vision_held)), colour: 0.0},
+             "vision-mae": {CLEAN: clean, **dict(zip(POSES, mae_held)), colour: 0.0}}
     fill_store(store, rates, seeds_per_method={m: seeds for m in rates}, episodes=episodes, seed_sd=0.02, rng=5,
                protocol_text=CAMERA_TOML.format(episodes=episodes), protocol="simcamera", task="hand_egg",
                cells=CAMERA_CELLS, first_seed=40000)
@@ -194,6 +194,17 @@ def test_claim_d_with_one_seed_a_method_bounds_these_policies_and_is_not_tested(
     assert test.low <= 0.0 <= test.high
     text = "\n".join(claims.claims_markdown([test], None, [], 0.05))
     assert "(d) hand_egg, camera pose, mean action: not tested.**" in text and "m3l-vision 1 seed (" in text
+
+
+def test_claim_d_near_the_success_floor_is_not_testable_on_success(tmp_path):
+    # Both policies at 12 % in the training view: vision-mae "loses" all of it, m3l-vision none. Any
+    # interval here is bounded by the floor, so the verdict says the drop cannot show, not "not shown".
+    (test,) = _camera_tests(tmp_path, (0.12, 0.12), (0.0, 0.0), clean=0.12)
+    assert test.verdict == claims.AT_THE_FLOOR
+    assert re.search(r"success in the training view is m3l-vision \d+%, vision-mae \d+%: below 20%", test.note)
+    assert "a drop in success cannot show" in test.note
+    text = "\n".join(claims.claims_markdown([test], None, [], 0.05))
+    assert "(d) hand_egg, camera pose, mean action: not testable on success.**" in text
 
 
 def test_claims_markdown_says_when_claim_d_cannot_be_tested_yet(tmp_path):
