@@ -24,7 +24,7 @@ episode seeds) is given in its place.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -34,6 +34,8 @@ from m3l_eval.report.render import fmt_p
 from m3l_eval.stats import holm_adjust, mann_whitney_u_test, welch_difference_interval, welch_t_test
 
 HOLDS, OPPOSITE, NOT_SHOWN, NOT_TESTED = "holds", "opposite", "not shown", "not tested"
+POINTS, RETURN = "points", "episode return"  # a drop in success (percentage points), or in episode return
+_OUTCOME = {POINTS: "success", RETURN: "episode_return"}  # the episodes' column each unit reads
 AT_THE_FLOOR = "not testable on success"
 NOISE_BASELINE = "e2e"
 LEARNING_BASELINES = ("qi2023", "vision-mae", "touch-mae")
@@ -66,6 +68,7 @@ class ClaimTest:
     values_other: str
     note: str = ""
     method: str = "m3l"  # the M3L side of the comparison (m3l-vision in claim (d))
+    unit: str = POINTS  # what effect, interval and per-seed values are in: success points, or episode return
 
 
 COLUMNS = list(ClaimTest.__dataclass_fields__)
@@ -79,9 +82,9 @@ def _verdict(effect: float, p_holm: float, alpha: float) -> str:
     return NOT_SHOWN
 
 
-def _values(values, seeds) -> str:
+def _values(values, seeds, unit: str = POINTS) -> str:
     """Each training seed's value, labelled with the seed: "s8 +2.8, s9 +0.8"."""
-    return ", ".join(f"s{seed} {_points(v)}" for v, seed in zip(values, seeds))
+    return ", ".join(f"s{seed} {_amount(v, unit)}" for v, seed in zip(values, seeds))
 
 
 def _training_seeds(episodes: pd.DataFrame, digests) -> list:
@@ -105,15 +108,15 @@ def _with_holm(tests: list[dict], alpha: float) -> list[ClaimTest]:
 
 # ---- (a) noise ------------------------------------------------------------------------------------------
 
-def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str]) -> pd.Series:
-    """policy_digest -> mean over ``noisy_cells`` of (clean rate - noisy rate) on shared episode seeds,
-    in training-seed order (the order the claims print them in)."""
+def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str], outcome: str = "success") -> pd.Series:
+    """policy_digest -> mean over ``noisy_cells`` of (clean mean - noisy mean) of ``outcome`` (success:
+    the rate; or episode_return) on shared episode seeds, in training-seed order (as the claims print them)."""
     out = {}
     for _, digest, group in checkpoints(episodes):
-        clean = group[group["cell"] == CLEAN].set_index("episode_seed")["success"].astype(float)
+        clean = group[group["cell"] == CLEAN].set_index("episode_seed")[outcome].astype(float)
         drops = []
         for cell in noisy_cells:
-            noisy = group[group["cell"] == cell].set_index("episode_seed")["success"].astype(float)
+            noisy = group[group["cell"] == cell].set_index("episode_seed")[outcome].astype(float)
             shared = clean.index.intersection(noisy.index)
             if len(shared):
                 drops.append(clean[shared].mean() - noisy[shared].mean())
@@ -122,15 +125,15 @@ def degradation_per_policy(episodes: pd.DataFrame, noisy_cells: list[str]) -> pd
     return pd.Series(out, dtype=float)
 
 
-def _outcome_matrix(group: pd.DataFrame, cells: list[str]) -> np.ndarray:
+def _outcome_matrix(group: pd.DataFrame, cells: list[str], outcome: str = "success") -> np.ndarray:
     """(cells, episode seeds shared by all of them) outcomes of one policy; the clean cell first."""
-    table = group[group["cell"].isin(cells)].pivot_table(index="cell", columns="episode_seed", values="success",
+    table = group[group["cell"].isin(cells)].pivot_table(index="cell", columns="episode_seed", values=outcome,
                                                          aggfunc="first")
     return table.reindex(cells).dropna(axis=1).to_numpy(float)
 
 
 def pooled_degradation_interval(episodes_m3l: pd.DataFrame, episodes_other: pd.DataFrame, noisy_cells: list[str],
-                                level: float) -> tuple[float, float, float]:
+                                level: float, outcome: str = "success") -> tuple[float, float, float]:
     """The effect over these policies' episodes, with a percentile bootstrap over episode seeds (each
     policy's seeds resampled once for all its cells, so clean and noisy twins stay paired)."""
     rng = np.random.default_rng(BOOTSTRAP_SEED)
@@ -139,7 +142,7 @@ def pooled_degradation_interval(episodes_m3l: pd.DataFrame, episodes_other: pd.D
     def method_draws(episodes):
         draws, point = [], []
         for _, group in episodes.groupby("policy_digest", sort=True):
-            m = _outcome_matrix(group, cells)
+            m = _outcome_matrix(group, cells, outcome)
             if m.shape[1] == 0:
                 continue
             rates = m.mean(axis=1)
@@ -186,21 +189,21 @@ def _mode_words(mode) -> str:
     return "mean action" if bool(mode) else "sampled actions"
 
 
-def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, level) -> dict:
-    """``method`` against ``baseline`` on their mean paired drops ``d`` over ``cells``: Welch over training
-    seeds with two or more a method, else a bootstrap over these policies' episode seeds, not tested."""
+def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, level, unit: str = POINTS) -> dict:
+    """``method`` against ``baseline`` on their mean paired drops ``d`` (in ``unit``) over ``cells``: Welch
+    over training seeds with two or more a method, else a bootstrap over these policies' episode seeds, not tested."""
     mine, other = d[method].to_numpy(), d[baseline].to_numpy()
     base = dict(claim=claim, task=task, baseline=baseline, subject=subject, statement=statement, method=method,
-                seeds_m3l=len(mine), seeds_other=len(other),
-                values_m3l=_values(mine, _training_seeds(by[method], d[method].index)),
-                values_other=_values(other, _training_seeds(by[baseline], d[baseline].index)))
+                seeds_m3l=len(mine), seeds_other=len(other), unit=unit,
+                values_m3l=_values(mine, _training_seeds(by[method], d[method].index), unit),
+                values_other=_values(other, _training_seeds(by[baseline], d[baseline].index), unit))
     if len(mine) >= 2 and len(other) >= 2:
         iv = welch_difference_interval(other, mine, level)
         test = welch_t_test(other, mine)
         return {**base, "effect": iv.estimate, "low": iv.low, "high": iv.high,
                 "interval": f"{level:.0%} Welch t interval over training seeds",
                 "test": "Welch t-test over training seeds (two-sided)", "p": test.pvalue}
-    effect, low, high = pooled_degradation_interval(by[method], by[baseline], cells, level)
+    effect, low, high = pooled_degradation_interval(by[method], by[baseline], cells, level, _OUTCOME[unit])
     return {**base, "effect": effect, "low": low, "high": high, "verdict": NOT_TESTED,
             "interval": f"{level:.0%} bootstrap over episode seeds (these policies, not the method)",
             "test": "no test: a method-level test needs at least 2 training seeds a method", "p": float("nan"),
@@ -210,8 +213,9 @@ def _drop_test(claim, task, subject, statement, method, baseline, cells, by, d, 
 # ---- (d) camera pose ------------------------------------------------------------------------------------
 
 CAMERA_METHOD, CAMERA_BASELINE = "m3l-vision", "vision-mae"
-# Below this success in the training view a drop in success cannot show (a policy at 0 % cannot lose):
-# claim (d) is then "not testable on success" whatever its interval (docs/design-notes.md, "Session 21").
+# Below this success in the training view a drop in success can hardly show (a policy at 0 % cannot lose):
+# a claim (d) that does not hold there is "not testable on success", not "not shown"; one whose test
+# shows a difference keeps its verdict (docs/design-notes.md, "Session 21").
 CAMERA_FLOOR = 0.2  # 10 of the sweep's 50 training-view episodes
 
 
@@ -233,15 +237,32 @@ def camera_claims(episodes: pd.DataFrame, panels, *, level: float = 0.95, alpha:
             trained = {m: _held_out_rate(by[m], [CLEAN]) for m in by}
             extra = (f"success over the held-out poses: {CAMERA_METHOD} {held[CAMERA_METHOD]:.0%}, "
                      f"{CAMERA_BASELINE} {held[CAMERA_BASELINE]:.0%} (untested)")
-            floor = ""
-            if min(trained.values()) < CAMERA_FLOOR:
-                test["verdict"] = AT_THE_FLOOR
-                floor = (f"success in the training view is {CAMERA_METHOD} {trained[CAMERA_METHOD]:.0%}, "
-                         f"{CAMERA_BASELINE} {trained[CAMERA_BASELINE]:.0%}: below {CAMERA_FLOOR:.0%}, "
-                         "a drop in success cannot show")
+            at_floor = min(trained.values()) < CAMERA_FLOOR
+            floor = (f"success in the training view is {CAMERA_METHOD} {trained[CAMERA_METHOD]:.0%}, "
+                     f"{CAMERA_BASELINE} {trained[CAMERA_BASELINE]:.0%}: below {CAMERA_FLOOR:.0%}, "
+                     "a drop in success could hardly show") if at_floor else ""
             test["note"] = "; ".join(n for n in (floor, test.get("note", ""), extra) if n)
-            out += _with_holm([test], alpha)
+            (tested,) = _with_holm([test], alpha)
+            if at_floor and tested.verdict not in (HOLDS, OPPOSITE):  # the floor takes power, not validity
+                tested = replace(tested, verdict=AT_THE_FLOOR)
+            out.append(tested)
+            out += _camera_return_test(task, mode, cells, by, level, alpha)
     return out
+
+
+def _camera_return_test(task, mode, cells, by, level, alpha) -> list[ClaimTest]:
+    """(d)'s secondary reading: the same paired drop on the episode return, which does not floor where
+    success does (the egg's return is minus the rotation error per step, plus the success bonus). Its
+    own Holm family: the primary's verdict is not adjusted for it (docs/design-notes.md, "Session 21")."""
+    d = {m: degradation_per_policy(by[m], cells, outcome=_OUTCOME[RETURN]) for m in by}
+    if any(v.empty for v in d.values()):
+        return []
+    test = _drop_test("d", task, f"camera pose, {_mode_words(mode)}, episode return (secondary)",
+                      f"{CAMERA_METHOD} loses less episode return than {CAMERA_BASELINE} under held-out camera poses "
+                      f"({len(cells)} poses)", CAMERA_METHOD, CAMERA_BASELINE, cells, by, d, level, unit=RETURN)
+    secondary = "a secondary reading, outside the success test's Holm family"
+    test["note"] = "; ".join(n for n in (secondary, test.get("note", "")) if n)
+    return _with_holm([test], alpha)
 
 
 def _held_out_rate(episodes: pd.DataFrame, cells: list[str]) -> float:
@@ -347,12 +368,20 @@ def _points(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
 
 
+def _amount(value: float, unit: str) -> str:
+    """A value in its unit: a success fraction as percentage points, an episode return as it is."""
+    if unit == POINTS:
+        return _points(value)
+    return "n/a" if not np.isfinite(value) else f"{value:+.1f}"
+
+
 def _bullet(t: ClaimTest) -> str:
-    interval = f"[{_points(t.low)}, {_points(t.high)}] ({t.interval})" if np.isfinite(t.low) else "(no interval)"
+    interval = (f"[{_amount(t.low, t.unit)}, {_amount(t.high, t.unit)}] ({t.interval})" if np.isfinite(t.low)
+                else "(no interval)")
     p = f"p = {fmt_p(t.p)}, Holm p = {fmt_p(t.p_holm)}" if np.isfinite(t.p) else t.test
     note = f" {t.note[0].upper()}{t.note[1:]}." if t.note else ""
-    return (f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_points(t.effect)} {interval}; "
-            f"{p}. Per training seed ({_MEASURE[t.claim]}, points): {t.method} {_seeds(t.seeds_m3l)} ({t.values_m3l}), "
+    return (f"- **({t.claim}) {t.task}, {t.subject}: {t.verdict}.** {t.statement}: effect {_amount(t.effect, t.unit)} "
+            f"{interval}; {p}. Per training seed ({_MEASURE[t.claim]}, {t.unit}): {t.method} {_seeds(t.seeds_m3l)} ({t.values_m3l}), "
             f"{t.baseline} {_seeds(t.seeds_other)} ({t.values_other}).{note}")
 
 
@@ -362,7 +391,7 @@ def claims_markdown(tests: list[ClaimTest], budget: int | None, left_out: list[s
     claim (d), and for (e) on ``learning_task``, when the data allow no test of it yet."""
     lines = ["## Claims", "",
              "Each claim of the paper that these data can test, with the test fixed before the data were seen "
-             "(`docs/design-notes.md`, \"Session 15\"; (d): \"Session 16\", its success floor \"Session 21\"). Effects are in percentage points, positive in the claim's "
+             "(`docs/design-notes.md`, \"Session 15\"; (d): \"Session 16\", its success floor and episode-return reading \"Session 21\"). Effects are in percentage points (in episode return where a bullet says so), positive in the claim's "
              f"direction; a claim holds where its Holm-adjusted p is at most {alpha:g} with that sign. Every number "
              "is in `claims.csv`.", ""]
     if not tests:

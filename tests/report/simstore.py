@@ -41,10 +41,12 @@ NOISE_CELLS = {
 
 def fill_store(path, rates: dict, *, seeds_per_method: dict | None = None, episodes: int = 40, rng=0,
                protocol_text: str | None = None, protocol: str = "simnoise", task: str = "insertion",
-               cells: dict = NOISE_CELLS, seed_sd: float = 0.0, first_seed: int = 1000, sources: dict | None = None):
+               cells: dict = NOISE_CELLS, seed_sd: float = 0.0, first_seed: int = 1000, sources: dict | None = None,
+               success_return: float = 0.0):
     """Write simulated episodes: ``rates[method][cell] = true rate``; returns the true per-seed rates.
 
-    ``seed_sd`` adds between-seed variation (a per-seed shift of every cell's rate, clipped)."""
+    ``seed_sd`` adds between-seed variation (a per-seed shift of every cell's rate, clipped). An episode's
+    return is its latent u, plus ``success_return`` if it succeeds."""
     gen = np.random.default_rng(rng)
     seeds_per_method = seeds_per_method or {m: 1 for m in rates}
     text = protocol_text if protocol_text is not None else NOISE_TOML.format(episodes=episodes)
@@ -70,7 +72,8 @@ def fill_store(path, rates: dict, *, seeds_per_method: dict | None = None, episo
                         rows.append({"run_id": run_id, "policy_digest": digest, "task": task, "method": method,
                                      "training_seed": s, "protocol": protocol, "cell": cell, "factor": factor,
                                      "level": level, "episode_seed": first_seed + i, "deterministic": True,
-                                     "success": bool(u[i] < p), "episode_return": float(u[i]), "length": 100,
+                                     "success": bool(u[i] < p), "episode_return": float(u[i]) + success_return * float(u[i] < p),
+                                     "length": 100,
                                      "realized": {"task": {}, "observation": observation}})
                 store.add_episodes(rows)
     return truth

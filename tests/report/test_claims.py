@@ -161,14 +161,14 @@ CAMERA_CELLS = {CLEAN: ("clean", "0"), POSES[0]: ("azimuth", "-20.0"), POSES[1]:
                 '{"colour":"heldout"}': ("colour", '"heldout"')}
 
 
-def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40, clean=0.8):
+def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40, clean=0.8, success_return=0.0):
     store = tmp_path / "camera.sqlite"
     colour = '{"colour":"heldout"}'
     rates = {"m3l-vision": {CLEAN: clean, **dict(zip(POSES, vision_held)), colour: 0.0},
              "vision-mae": {CLEAN: clean, **dict(zip(POSES, mae_held)), colour: 0.0}}
     fill_store(store, rates, seeds_per_method={m: seeds for m in rates}, episodes=episodes, seed_sd=0.02, rng=5,
                protocol_text=CAMERA_TOML.format(episodes=episodes), protocol="simcamera", task="hand_egg",
-               cells=CAMERA_CELLS, first_seed=40000)
+               cells=CAMERA_CELLS, first_seed=40000, success_return=success_return)
     with ResultsStore(store) as s:
         episodes_frame, runs, _ = read_store_frames(s)
     panels = _camera_pose_panels(analyse(episodes_frame, runs))
@@ -178,7 +178,7 @@ def _camera_tests(tmp_path, vision_held, mae_held, seeds=3, episodes=40, clean=0
 
 
 def test_claim_d_holds_when_vision_mae_loses_the_held_out_poses_and_m3l_vision_does_not(tmp_path):
-    (test,) = _camera_tests(tmp_path, (0.8, 0.75), (0.3, 0.2))
+    test, secondary = _camera_tests(tmp_path, (0.8, 0.75), (0.3, 0.2), success_return=100.0)
     assert test.claim == "d" and test.method == "m3l-vision" and test.baseline == "vision-mae"
     assert test.verdict == claims.HOLDS and test.seeds_m3l == 3 and test.seeds_other == 3
     # vision-mae's drop (0.5 + 0.6) / 2 minus m3l-vision's (0 + 0.05) / 2: about 0.525.
@@ -186,25 +186,35 @@ def test_claim_d_holds_when_vision_mae_loses_the_held_out_poses_and_m3l_vision_d
     # Beside it, the level the drops sit on: each method's success over the held-out poses (true 77.5 % and 25 %).
     held = dict(re.findall(r"(m3l-vision|vision-mae) (\d+)%", test.note))
     assert abs(int(held["m3l-vision"]) - 77.5) < 8 and abs(int(held["vision-mae"]) - 25) < 8
+    # The secondary reading on the return (here 100 a success, plus a latent under 1): the same drop, x 100.
+    assert (secondary.claim, secondary.unit, secondary.verdict) == ("d", claims.RETURN, claims.HOLDS)
+    assert "episode return (secondary)" in secondary.subject and "secondary reading" in secondary.note
+    assert secondary.low < 52.5 < secondary.high and test.unit == claims.POINTS
 
 
 def test_claim_d_with_one_seed_a_method_bounds_these_policies_and_is_not_tested(tmp_path):
-    (test,) = _camera_tests(tmp_path, (0.8, 0.8), (0.8, 0.8), seeds=1, episodes=150)
+    test, _ = _camera_tests(tmp_path, (0.8, 0.8), (0.8, 0.8), seeds=1, episodes=150)
     assert test.verdict == claims.NOT_TESTED and np.isnan(test.p) and "bootstrap" in test.interval
     assert test.low <= 0.0 <= test.high
     text = "\n".join(claims.claims_markdown([test], None, [], 0.05))
     assert "(d) hand_egg, camera pose, mean action: not tested.**" in text and "m3l-vision 1 seed (" in text
 
 
-def test_claim_d_near_the_success_floor_is_not_testable_on_success(tmp_path):
-    # Both policies at 12 % in the training view: vision-mae "loses" all of it, m3l-vision none. Any
-    # interval here is bounded by the floor, so the verdict says the drop cannot show, not "not shown".
-    (test,) = _camera_tests(tmp_path, (0.12, 0.12), (0.0, 0.0), clean=0.12)
-    assert test.verdict == claims.AT_THE_FLOOR
+def test_claim_d_near_the_success_floor_is_not_testable_on_success_unless_its_test_shows_a_difference(tmp_path):
+    # Both policies at 12 % in the training view and under the held-out poses: a drop in success could
+    # hardly show from there, so the verdict says so instead of "not shown".
+    test, secondary = _camera_tests(tmp_path / "same", (0.12, 0.12), (0.12, 0.12), clean=0.12, success_return=100.0)
+    assert test.verdict == claims.AT_THE_FLOOR and secondary.verdict == claims.NOT_SHOWN
     assert re.search(r"success in the training view is m3l-vision \d+%, vision-mae \d+%: below 20%", test.note)
-    assert "a drop in success cannot show" in test.note
-    text = "\n".join(claims.claims_markdown([test], None, [], 0.05))
+    text = "\n".join(claims.claims_markdown([test, secondary], None, [], 0.05))
     assert "(d) hand_egg, camera pose, mean action: not testable on success.**" in text
+    # vision-mae loses all of its 12 % under the held-out poses, m3l-vision nothing: the test shows it even
+    # at the floor, so that verdict stands; the return reading (100 a success) sees the same 12 points.
+    test, secondary = _camera_tests(tmp_path / "apart", (0.12, 0.12), (0.0, 0.0), clean=0.12, success_return=100.0)
+    assert test.verdict == claims.HOLDS and "could hardly show" in test.note
+    assert secondary.verdict == claims.HOLDS and secondary.low < 12 < secondary.high
+    line = next(t for t in claims.claims_markdown([test, secondary], None, [], 0.05) if "(secondary)" in t)
+    assert "(mean drop over the held-out poses, episode return)" in line and re.search(r"effect \+1\d\.\d \[", line)
 
 
 def test_claims_markdown_says_when_claim_d_cannot_be_tested_yet(tmp_path):

@@ -163,8 +163,9 @@ def test_the_readme_states_each_claim_with_its_test(paper):
     assert set(noise["task"]) == {"insertion", "door"} and set(noise["verdict"]) == {"not tested"}
     assert "## Claims" in text and "(a) insertion, vision, mean action: not tested." in text
     # Claim (d) reads the egg's camera-pose cells: two seeds a method, so a Welch test, on equal true rates.
-    (camera,) = claims[claims["claim"] == "d"].itertuples()
+    camera, on_return = claims[claims["claim"] == "d"].itertuples()  # on success, then the secondary on return
     assert camera.task == "hand_egg" and camera.method == "m3l-vision" and camera.verdict == "not shown"
+    assert (camera.unit, on_return.unit) == ("points", "episode return") and "(secondary)" in on_return.subject
     assert "(d) hand_egg, camera pose, mean action: not shown.** m3l-vision loses less than vision-mae" in text
     assert text.index("## Claims") < text.index("## Not made") if "## Not made" in text else True
 
