@@ -52,13 +52,17 @@ def trainer_of(out) -> str | None:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
         return _locked_message(Path(out))
+    except OSError:  # a filesystem that keeps no locks
+        return None
     finally:
         os.close(fd)
     return None
 
 
 def _lock_soon(fd: int, tries: int = 5, wait_s: float = 0.05) -> bool:
-    """Take the exclusive lock, waiting out a `trainer_of` probe's momentary shared one."""
+    """Take the exclusive lock, waiting out a `trainer_of` probe's momentary shared one. False while
+    another process holds it. A filesystem that keeps no locks (some network mounts: ENOLCK) trains
+    unguarded rather than not at all."""
     for attempt in range(tries):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -66,6 +70,8 @@ def _lock_soon(fd: int, tries: int = 5, wait_s: float = 0.05) -> bool:
         except BlockingIOError:
             if attempt + 1 < tries:
                 time.sleep(wait_s)
+        except OSError:
+            return True
     return False
 
 
