@@ -9,12 +9,12 @@
 # 1 and lane 2 start on them; then each lane goes down the queue, skipping a run another process is
 # training (its lock, m3l_eval/train/run_lock.py), so m3l 0, then each second seed, goes to whichever
 # lane frees first. Every run is started with --resume: rerunning the lanes after a stop (or in a new
-# session) goes on where each run stands, and a finished run returns at once. A run that stops non-zero (SIGTERM: `kill PID`
-# of its m3l-eval process, Ctrl-C, an error) stops its lane.
+# session) goes on where each run stands, and a finished run returns at once. A run that stops
+# non-zero (SIGTERM: `kill PID` of its m3l-eval process, Ctrl-C, an error) stops its lane.
 #
 #   tools/hand_egg_runs.sh lane 1   # m3l-vision 0, then the rest of the queue (m3l 0, m3l-vision 1, vision-mae 1)
 #   tools/hand_egg_runs.sh lane 2   # vision-mae 0, then the rest of the queue
-#   tools/hand_egg_runs.sh run      # the whole queue in one lane
+#   tools/hand_egg_runs.sh run      # the whole queue in one lane (as lane 1)
 #   tools/hand_egg_runs.sh list     # every run's command, queue order, one per line
 set -euo pipefail
 cd "$(dirname "$0")/.."

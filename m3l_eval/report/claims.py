@@ -233,8 +233,8 @@ def camera_claims(episodes: pd.DataFrame, panels, *, level: float = 0.95, alpha:
             test = _drop_test("d", task, f"camera pose, {_mode_words(mode)}",
                               f"{CAMERA_METHOD} loses less than {CAMERA_BASELINE} under held-out camera poses "
                               f"({len(cells)} poses)", CAMERA_METHOD, CAMERA_BASELINE, cells, by, d, level)
-            held = {m: _held_out_rate(by[m], cells) for m in by}
-            trained = {m: _held_out_rate(by[m], [CLEAN]) for m in by}
+            held = {m: _success_rate(by[m], cells) for m in by}
+            trained = {m: _success_rate(by[m], [CLEAN]) for m in by}
             extra = (f"success over the held-out poses: {CAMERA_METHOD} {held[CAMERA_METHOD]:.0%}, "
                      f"{CAMERA_BASELINE} {held[CAMERA_BASELINE]:.0%} (untested)")
             at_floor = min(trained.values()) < CAMERA_FLOOR
@@ -265,7 +265,7 @@ def _camera_return_test(task, mode, cells, by, level, alpha) -> list[ClaimTest]:
     return _with_holm([test], alpha)
 
 
-def _held_out_rate(episodes: pd.DataFrame, cells: list[str]) -> float:
+def _success_rate(episodes: pd.DataFrame, cells: list[str]) -> float:
     """The mean over policies of each policy's success over ``cells`` (the held-out poses: the level
     claim (d)'s drop sits on; the training view: where it starts from)."""
     rates = episodes[episodes["cell"].isin(cells)].groupby("policy_digest")["success"].mean()
@@ -364,15 +364,11 @@ def _seeds(n: int) -> str:
     return f"{n} seed{'s' if n != 1 else ''}"
 
 
-def _points(value: float) -> str:
-    return "n/a" if not np.isfinite(value) else f"{100 * value:+.1f}"
-
-
 def _amount(value: float, unit: str) -> str:
     """A value in its unit: a success fraction as percentage points, an episode return as it is."""
-    if unit == POINTS:
-        return _points(value)
-    return "n/a" if not np.isfinite(value) else f"{value:+.1f}"
+    if not np.isfinite(value):
+        return "n/a"
+    return f"{(100 * value if unit == POINTS else value):+.1f}"
 
 
 def _bullet(t: ClaimTest) -> str:
