@@ -50,6 +50,11 @@ def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> d
     return out
 
 
+def _run_name(path: Path, with_folder: bool = False) -> str:
+    name = path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name
+    return f"{path.parent.as_posix()}/{name}" if with_folder else name
+
+
 def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     """One row per checkpoint. ``training now``: "yes" while a process trains the run (its lock is
     held: `train/run_lock.py`). ``training episodes``: the mean of the last ``window`` logged
@@ -68,7 +73,7 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
         except (OSError, ValueError, pd.errors.ParserError):
             curve = None
         wall = float(meta["wall_time_s"])
-        rows.append({"run": path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name,
+        rows.append({"run": _run_name(path),
                      "task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
                      "env steps": f"{meta['env_steps']:,}", "training now": "yes" if trainer_of(path) else "",
                      "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
@@ -78,5 +83,8 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=COLUMNS)
     frame = pd.DataFrame(rows)
+    # One run named twice over (training/X and policies/X, as after shipping): tell them apart by folder.
+    shared = frame["run"].duplicated(keep=False)
+    frame.loc[shared, "run"] = [_run_name(Path(source), with_folder=True) for source in frame.loc[shared, "source"]]
     frame["differs in"] = variants(frame, configs)
     return frame.sort_values(["task", "method", "seed", "run"])[COLUMNS].reset_index(drop=True)

@@ -332,6 +332,12 @@ def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys)
     assert main(["runs", "--csv", str(best)]) == 0  # named alone, the best file is listed, from its run's curve
     alone = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str)
     assert list(alone["run"]) == ["insertion-m3l-s1.best"] and alone["best evaluation"][0] == "5/20 at 100"
+    shipped = tmp_path / "policies"  # the same run named from two folders (as after shipping it): one row each,
+    shipped.mkdir()                   # told apart by folder
+    (shipped / "insertion-m3l-s0.safetensors").write_bytes((runs / "insertion-m3l-s0.safetensors").read_bytes())
+    assert main(["runs", "--csv", str(runs / "insertion-m3l-s0.safetensors"), str(shipped / "insertion-m3l-s0.safetensors")]) == 0
+    twice = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str)
+    assert sorted(twice["run"]) == [f"{shipped.as_posix()}/insertion-m3l-s0", f"{runs.as_posix()}/insertion-m3l-s0"]
 
 
 def test_runs_refuses_a_file_that_is_no_checkpoint_in_one_line(tmp_path, capsys):
