@@ -287,6 +287,10 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
                     if bar is not None:
                         bar.update(cfg.n_envs)
 
+            # Held from here, not from the first minibatch: a stop that lands once the rollout is
+            # complete (while its returns are computed) keeps the rollout and saves after its update.
+            in_update = True
+            held.hold()
             with torch.no_grad():
                 next_value = agent.get_value(obs_to_torch(next_obs, obs_keys, device)).flatten().cpu()
             advantages = torch.zeros_like(rewards)
@@ -299,8 +303,6 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
                 advantages[t] = last
             returns = advantages + values
 
-            in_update = True
-            held.hold()
             if device == "cpu":
                 torch.set_num_threads(threads)  # the envs wait during the update: use every core
             b_actions, b_logprobs = actions.reshape(batch, action_dim), logprobs.reshape(batch)

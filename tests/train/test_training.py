@@ -373,6 +373,48 @@ def test_an_interrupt_during_an_update_is_held_until_the_update_ends_then_saved(
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is back to normal
 
 
+def test_a_stop_between_a_finished_rollout_and_its_update_keeps_the_rollout(tmp_path, monkeypatch):
+    """A SIGTERM while a complete rollout's returns are computed (seen on an egg lane: the rollout's
+    ~3 minutes were lost) is held like one in the update: the update runs, then the run saves."""
+    import signal
+
+    from m3l_eval.models.agent import Agent
+
+    calls = {"steps": 0, "sent": False}
+    import m3l_eval.train.ppo as ppo
+
+    real_make, real_value = ppo.make_vec_env, Agent.get_value
+
+    def counting(*args, **kwargs):
+        envs = real_make(*args, **kwargs)
+        step = envs.step
+
+        def counted(action):
+            calls["steps"] += 1
+            return step(action)
+
+        envs.step = counted
+        return envs
+
+    def value_then_stop(self, obs):
+        if calls["steps"] == 256 and not calls["sent"]:  # the second rollout's bootstrap value
+            calls["sent"] = True
+            signal.raise_signal(signal.SIGTERM)
+        return real_value(self, obs)
+
+    monkeypatch.setattr(ppo, "make_vec_env", counting)
+    monkeypatch.setattr(Agent, "get_value", value_then_stop)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
+    logs = []
+    with pytest.raises(KeyboardInterrupt):
+        train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append)
+    assert calls["sent"] and calls["steps"] == 256
+    assert read_metadata(out)["env_steps"] == 512  # the second rollout, updated and saved
+    assert any("finishing this update" in line for line in logs)
+
+
 def test_a_signal_the_launcher_ignores_stays_ignored_through_an_update():
     """A job started with `&` from a script inherits SIGINT as ignored; holding an update must not
     catch it for a while and then leave it ignored again (the "lost Ctrl-C" of sessions 4-5)."""
