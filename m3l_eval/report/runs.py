@@ -51,7 +51,7 @@ def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> d
 
 
 def _run_name(path: Path, with_folder: bool = False) -> str:
-    name = path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name
+    name = path.name.removesuffix(".safetensors")
     return f"{path.parent.as_posix()}/{name}" if with_folder else name
 
 

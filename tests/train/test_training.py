@@ -284,9 +284,9 @@ def _raise_keyboard_interrupt():
     raise KeyboardInterrupt
 
 
-def _stop_at_vector_step(monkeypatch, n: int, send) -> None:
+def _stop_at_vector_step(monkeypatch, n: int, send) -> dict:
     """Training's vector envs call ``send`` (a Ctrl-C or a SIGTERM) at their n-th step, counted over
-    every vector env the test makes, once."""
+    every vector env the test makes, once. Returns the count (``["steps"]``), live."""
     import m3l_eval.train.ppo as ppo
 
     real = ppo.make_vec_env
@@ -306,6 +306,7 @@ def _stop_at_vector_step(monkeypatch, n: int, send) -> None:
         return envs
 
     monkeypatch.setattr(ppo, "make_vec_env", interrupting)
+    return calls
 
 
 @pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
@@ -380,21 +381,9 @@ def test_a_stop_between_a_finished_rollout_and_its_update_keeps_the_rollout(tmp_
 
     from m3l_eval.models.agent import Agent
 
-    calls = {"steps": 0, "sent": False}
-    import m3l_eval.train.ppo as ppo
-
-    real_make, real_value = ppo.make_vec_env, Agent.get_value
-
-    def counting(*args, **kwargs):
-        envs = real_make(*args, **kwargs)
-        step = envs.step
-
-        def counted(action):
-            calls["steps"] += 1
-            return step(action)
-
-        envs.step = counted
-        return envs
+    calls = _stop_at_vector_step(monkeypatch, 10**9, lambda: None)  # only its count of vector steps
+    calls["sent"] = False
+    real_value = Agent.get_value
 
     def value_then_stop(self, obs):
         if calls["steps"] == 256 and not calls["sent"]:  # the second rollout's bootstrap value
@@ -402,7 +391,6 @@ def test_a_stop_between_a_finished_rollout_and_its_update_keeps_the_rollout(tmp_
             signal.raise_signal(signal.SIGTERM)
         return real_value(self, obs)
 
-    monkeypatch.setattr(ppo, "make_vec_env", counting)
     monkeypatch.setattr(Agent, "get_value", value_then_stop)
     out = tmp_path / "run.safetensors"
     cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
