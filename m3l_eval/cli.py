@@ -191,7 +191,7 @@ def _cmd_runs(args) -> int:
     from pathlib import Path
 
     from m3l_eval.report.render import markdown_table
-    from m3l_eval.report.runs import run_table
+    from m3l_eval.report.runs import UnknownColumn, matched_steps_table, run_table
     from m3l_eval.train.checkpoint import CheckpointError
 
     # Training states lie beside their checkpoints, and so do best-evaluated checkpoints: skipped where
@@ -209,9 +209,14 @@ def _cmd_runs(args) -> int:
         raise UsageError("no checkpoints named and none in ./training; name them: m3l-eval runs PATH.safetensors ...")
     if args.window < 1:
         raise UsageError(f"--window must be at least 1, got {args.window}")
+    if args.by_steps is not None and args.by_steps < 1:
+        raise UsageError(f"--by-steps must be at least 1 env step, got {args.by_steps}")
     try:
-        table = run_table(paths, window=args.window)
-    except CheckpointError as err:
+        if args.by_steps is None:
+            table = run_table(paths, window=args.window)
+        else:
+            table = matched_steps_table(paths, args.by_steps, column=args.column)
+    except (CheckpointError, UnknownColumn) as err:
         raise UsageError(str(err)) from None
     print(table.to_csv(index=False).rstrip("\n") if args.csv else markdown_table(table))
     return 0
@@ -714,6 +719,12 @@ def build_parser() -> argparse.ArgumentParser:
     runs.add_argument("checkpoint", nargs="*", help="checkpoint file(s) (default: training/*.safetensors)")
     runs.add_argument("--window", type=int, default=10,
                       help="curve rows (one per update) averaged for the training-episode success (default: 10)")
+    runs.add_argument("--by-steps", type=int, default=None, metavar="N",
+                      help="instead, the runs side by side at matched env steps: --column averaged over each "
+                           "bin of N env steps, with the count of curve rows in brackets")
+    runs.add_argument("--column", default="eval_mean_return",
+                      help="the curve column --by-steps averages (default: eval_mean_return; e.g. "
+                           "eval_success_rate, entropy, approx_kl)")
     runs.add_argument("--csv", action="store_true", help="CSV instead of a Markdown table")
     runs.set_defaults(func=_cmd_runs)
 

@@ -1,5 +1,7 @@
 """`m3l-eval runs`: where training runs stand, one row per checkpoint, from its metadata and the
-learning-curve CSV beside it (no tensors are loaded, so it is quick on runs still training).
+learning-curve CSV beside it (no tensors are loaded, so it is quick on runs still training); and,
+with ``--by-steps``, runs side by side at matched env steps (one curve column averaged in bins), to
+compare runs that learn at different speeds of wall clock at the same budget.
 
 A live run appends curve rows after each update but writes its checkpoint only every K steps; rows
 past the checkpoint's step are left out, so each row describes the file that `--resume` would
@@ -8,6 +10,7 @@ continue from.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -55,23 +58,38 @@ def _run_name(path: Path, with_folder: bool = False) -> str:
     return f"{path.parent.as_posix()}/{name}" if with_folder else name
 
 
+def _read_run(path: Path) -> tuple[dict, pd.DataFrame | None]:
+    """A checkpoint's metadata and its curve (None when absent or unreadable). Raises CheckpointError
+    for a file that is not a policy checkpoint."""
+    from m3l_eval.train.checkpoint import read_metadata
+
+    meta = read_metadata(path)
+    curve_file = curve_path_for(str(path))
+    try:
+        curve = pd.read_csv(curve_file) if curve_file.is_file() else None
+    except (OSError, ValueError, pd.errors.ParserError):
+        curve = None
+    return meta, curve
+
+
+def _unique_names(paths: list[Path]) -> list[str]:
+    """Run names; one run named from two folders (training/X and policies/X, as after shipping) is
+    told apart by folder."""
+    names = [_run_name(path) for path in paths]
+    return [_run_name(path, with_folder=True) if names.count(name) > 1 else name for path, name in zip(paths, names)]
+
+
 def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     """One row per checkpoint. ``training now``: "yes" while a process trains the run (its lock is
     held: `train/run_lock.py`). ``training episodes``: the mean of the last ``window`` logged
     training-episode success rates (sampled actions, each over the last 100 episodes); ``differs
     in``: the hyper-parameters in which a run differs from the other runs of its task and method.
     Raises CheckpointError for a file that is not a policy checkpoint."""
-    from m3l_eval.train.checkpoint import read_metadata
     from m3l_eval.train.run_lock import trainer_of
 
     rows, configs = [], {}
     for path in map(Path, checkpoints):
-        meta = read_metadata(path)
-        curve_file = curve_path_for(str(path))
-        try:
-            curve = pd.read_csv(curve_file) if curve_file.is_file() else None
-        except (OSError, ValueError, pd.errors.ParserError):
-            curve = None
+        meta, curve = _read_run(path)
         wall = float(meta["wall_time_s"])
         rows.append({"run": _run_name(path),
                      "task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
@@ -83,8 +101,48 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=COLUMNS)
     frame = pd.DataFrame(rows)
-    # One run named twice over (training/X and policies/X, as after shipping): tell them apart by folder.
-    shared = frame["run"].duplicated(keep=False)
-    frame.loc[shared, "run"] = [_run_name(Path(source), with_folder=True) for source in frame.loc[shared, "source"]]
+    frame["run"] = _unique_names([Path(source) for source in frame["source"]])
     frame["differs in"] = variants(frame, configs)
     return frame.sort_values(["task", "method", "seed", "run"])[COLUMNS].reset_index(drop=True)
+
+
+def _four_digits(value: float) -> str:
+    """Four significant digits and at least one decimal, so one column reads alike (-150.0, 27.96, 0.01250)."""
+    if value == 0 or not math.isfinite(value):
+        return f"{value:.1f}"
+    return f"{value:.{max(1, 3 - math.floor(math.log10(abs(value))))}f}"
+
+
+class UnknownColumn(ValueError):
+    """``--column`` names no numeric column of any named run's curve."""
+
+
+def matched_steps_table(checkpoints, bin_steps: int, column: str = "eval_mean_return") -> pd.DataFrame:
+    """Runs side by side at matched env steps: one row per bin ``[k * bin_steps, (k + 1) * bin_steps)``
+    of env steps, one column per run, each cell the mean of ``column`` over the run's curve rows in
+    the bin with their count in brackets ("-163.8 (3)"); empty where the run logged none there. Rows
+    past a checkpoint's step are left out, as in `run_table`. Raises CheckpointError for a file that
+    is not a policy checkpoint and UnknownColumn when no curve has ``column``."""
+    if bin_steps < 1:
+        raise ValueError(f"bin_steps must be at least 1, got {bin_steps}")
+    paths = list(map(Path, checkpoints))
+    series, seen = [], set()
+    for path in paths:
+        meta, curve = _read_run(path)
+        if curve is None or "env_steps" not in curve:
+            series.append(pd.Series(dtype=float))
+            continue
+        seen.update(c for c in curve.columns if c != "env_steps" and pd.api.types.is_numeric_dtype(curve[c]))
+        steps = pd.to_numeric(curve["env_steps"], errors="coerce")
+        values = _numeric(curve, column)
+        kept = (steps <= meta["env_steps"]) & values.notna() & steps.notna()
+        series.append(values[kept].groupby((steps[kept] // bin_steps).astype(int)).agg(["mean", "count"]))
+    if column not in seen:
+        known = ", ".join(sorted(seen)) or "none (no curve CSV beside the named checkpoints)"
+        raise UnknownColumn(f"--column {column!r}: not a numeric column of the runs' curves; they have: {known}")
+    bins = sorted(set().union(*(set(s.index) for s in series)))
+    table = pd.DataFrame({"env steps": [f"{b * bin_steps:,}-{(b + 1) * bin_steps:,}" for b in bins]})
+    for name, stats in zip(_unique_names(paths), series):
+        table[name] = [f"{_four_digits(stats.loc[b, 'mean'])} ({int(stats.loc[b, 'count'])})" if b in stats.index else ""
+                       for b in bins]
+    return table

@@ -340,6 +340,33 @@ def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys)
     assert sorted(twice["run"]) == [f"{shipped.as_posix()}/insertion-m3l-s0", f"{runs.as_posix()}/insertion-m3l-s0"]
 
 
+def test_runs_by_steps_sets_runs_side_by_side_at_matched_env_steps(tmp_path, capsys):
+    runs = tmp_path / "training"
+    runs.mkdir()
+    _tiny_checkpoint(runs / "insertion-m3l-s0.safetensors", "m3l", 0, [0.0, 0.1, 0.3])
+    _tiny_checkpoint(runs / "insertion-e2e-s0.safetensors", "e2e", 0, [0.0, 0.0, 0.0])
+    # m3l: evaluations at 0, 50, 100, 150, 200 and one past its checkpoint (200), with training rows between;
+    # e2e: evaluations only up to 100, so its later bin is empty.
+    pd.DataFrame({"env_steps": [0, 25, 50, 100, 150, 200, 250], "eval_mean_return": [-10, None, -8, -5, -3, -1, 99],
+                  "entropy": [4.0, 3.9, 3.8, 3.7, 3.6, 3.5, 3.4]}).to_csv(runs / "insertion-m3l-s0.curve.csv", index=False)
+    pd.DataFrame({"env_steps": [0, 100], "eval_mean_return": [-12.0, -6.0]}).to_csv(
+        runs / "insertion-e2e-s0.curve.csv", index=False)
+    named = [str(runs / "insertion-m3l-s0.safetensors"), str(runs / "insertion-e2e-s0.safetensors")]
+    assert main(["runs", "--csv", "--by-steps", "100", *named]) == 0
+    table = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str).set_index("env steps")
+    assert list(table.columns) == ["insertion-m3l-s0", "insertion-e2e-s0"]  # in the order named
+    assert table.loc["0-100"].tolist() == ["-9.000 (2)", "-12.00 (1)"]  # the training row (no return) not counted
+    assert table.loc["100-200"].tolist() == ["-4.000 (2)", "-6.000 (1)"]
+    assert table.loc["200-300"].tolist() == ["-1.000 (1)", ""]  # not the 99 past m3l's checkpoint
+    assert main(["runs", "--csv", "--by-steps", "200", "--column", "entropy", named[0]]) == 0
+    entropy = pd.read_csv(io.StringIO(capsys.readouterr().out), dtype=str)
+    assert entropy["insertion-m3l-s0"].tolist() == ["3.800 (5)", "3.500 (1)"]  # every row with the column, to the checkpoint
+    assert main(["runs", "--by-steps", "100", "--column", "returns", *named]) == 2
+    _one_line_error(capsys, "--column 'returns'")
+    assert main(["runs", "--by-steps", "0", *named]) == 2
+    _one_line_error(capsys, "--by-steps")
+
+
 def test_runs_refuses_a_file_that_is_no_checkpoint_in_one_line(tmp_path, capsys):
     junk = tmp_path / "junk.safetensors"
     junk.write_bytes(b"not a checkpoint")
