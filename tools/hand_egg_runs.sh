@@ -10,7 +10,9 @@
 # training (its lock, m3l_eval/train/run_lock.py), so m3l 0, then each second seed, goes to whichever
 # lane frees first. Every run is started with --resume: rerunning the lanes after a stop (or in a new
 # session) goes on where each run stands, and a finished run returns at once. A run that stops
-# non-zero (SIGTERM: `kill PID` of its m3l-eval process, Ctrl-C, an error) stops its lane.
+# non-zero (SIGTERM: `kill PID` of its m3l-eval process, Ctrl-C, an error) stops its lane. A run that
+# has run its whole budget is shipped, carded and swept on camera poses (tools/hand_egg_finish.sh)
+# before its lane goes on.
 #
 #   tools/hand_egg_runs.sh lane 1   # m3l-vision 0, then the rest of the queue (m3l 0, m3l-vision 1, vision-mae 1)
 #   tools/hand_egg_runs.sh lane 2   # vision-mae 0, then the rest of the queue
@@ -55,4 +57,5 @@ for r in "${runs[@]}"; do
   fi
   echo "== $(date -u +%FT%TZ) $(command_for $r)"
   $(command_for $r)
+  tools/hand_egg_finish.sh "$(out_for $r)"  # ship, card and sweep it once it has run its whole budget
 done

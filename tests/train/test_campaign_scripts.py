@@ -66,3 +66,52 @@ def test_each_egg_lane_starts_on_its_own_run_and_skips_one_another_process_train
     # lane 2: its own first, then the rest of the queue from the top
     assert asked == ["vision-mae --seed 0", "m3l-vision --seed 1", "vision-mae --seed 1", "m3l-vision --seed 0"]
     assert "skipped, another process trains it" in done.stdout and "hand_egg-m3l-s0" in done.stdout
+    assert done.stdout.count("not finished, left alone") == 4  # each run it trained goes to the finish step
+
+
+def _fake_m3l_eval(tmp_path):
+    """A stand-in m3l-eval on PATH that records each command it is given; `card` writes the card file
+    as the real one would, so a rerun can tell a carded policy."""
+    import os
+    import sys
+
+    fake = tmp_path / "bin" / "m3l-eval"
+    fake.parent.mkdir()
+    fake.write_text('#!/bin/sh\necho "$*" >> "$M3L_EGG_RUNS_DIR/asked"\n'
+                    'if [ "$1" = card ]; then touch "${2%.safetensors}.md"; fi\n')
+    fake.chmod(0o755)
+    return {**os.environ, "PATH": f"{fake.parent}:{Path(sys.executable).parent}:{os.environ['PATH']}",
+            "M3L_EGG_RUNS_DIR": str(tmp_path), "M3L_EGG_POLICIES_DIR": str(tmp_path / "policies"),
+            "M3L_EGG_STORE": str(tmp_path / "store.sqlite")}
+
+
+def _egg_checkpoint(path, env_steps, total_steps):
+    from dataclasses import replace
+
+    from m3l_eval.models import get_method
+    from m3l_eval.train.checkpoint import save_checkpoint
+    from m3l_eval.train.ppo import model_spec
+
+    cfg = replace(preset("cpu", "hand_egg", "privileged"), total_steps=total_steps)
+    spec = replace(model_spec("privileged", cfg, 20, 0, 61), hidden=(8, 8))  # the file's metadata is what counts
+    save_checkpoint(path, get_method("privileged").build(spec), task="hand_egg", method="privileged", training_seed=0,
+                    env_steps=env_steps, train_config=cfg.to_dict(), model_spec=spec, obs_spec={"keys": ["state"]})
+    path.with_name(path.name.replace(".safetensors", ".curve.csv")).write_text("env_steps\n0\n")
+
+
+def test_a_finished_egg_run_ships_is_carded_once_and_swept_and_an_unfinished_one_is_left_alone(tmp_path):
+    env = _fake_m3l_eval(tmp_path)
+    done, live = tmp_path / "hand_egg-m3l-vision-s0.safetensors", tmp_path / "hand_egg-vision-mae-s0.safetensors"
+    _egg_checkpoint(done, env_steps=512, total_steps=512)
+    _egg_checkpoint(live, env_steps=256, total_steps=512)
+    finish = [str(ROOT / "tools" / "hand_egg_finish.sh"), str(done), str(live), str(tmp_path / "absent.safetensors")]
+    out = subprocess.run(finish, env=env, capture_output=True, text=True, check=True).stdout
+    shipped = tmp_path / "policies" / done.name
+    assert shipped.read_bytes() == done.read_bytes() and shipped.with_name(done.name.replace(".safetensors", ".curve.csv")).is_file()
+    assert not (tmp_path / "policies" / live.name).exists() and out.count("not finished, left alone") == 2
+    store = tmp_path / "store.sqlite"
+    assert (tmp_path / "asked").read_text().splitlines() == [
+        f"card {shipped}", f"camera-pose --policy {shipped} --store {store} --workers 1 --quiet"]
+    subprocess.run(finish, env=env, capture_output=True, text=True, check=True)  # again: swept on, not carded again
+    assert (tmp_path / "asked").read_text().splitlines()[2:] == [
+        f"camera-pose --policy {shipped} --store {store} --workers 1 --quiet"]
