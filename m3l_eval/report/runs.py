@@ -91,8 +91,7 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     for path in map(Path, checkpoints):
         meta, curve = _read_run(path)
         wall = float(meta["wall_time_s"])
-        rows.append({"run": _run_name(path),
-                     "task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
+        rows.append({"task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
                      "env steps": f"{meta['env_steps']:,}", "training now": "yes" if trainer_of(path) else "",
                      "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
                      "steps/s": f"{meta['env_steps'] / wall:.0f}" if wall > 0 else "",
@@ -101,7 +100,7 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=COLUMNS)
     frame = pd.DataFrame(rows)
-    frame["run"] = _unique_names([Path(source) for source in frame["source"]])
+    frame["run"] = _unique_names([Path(source) for source in frame["source"]])  # named once all are known
     frame["differs in"] = variants(frame, configs)
     return frame.sort_values(["task", "method", "seed", "run"])[COLUMNS].reset_index(drop=True)
 
