@@ -136,6 +136,34 @@ def _plot_curve(curve: Path, out: Path, title: str, selected_step: int | None = 
     return True
 
 
+def _evaluation_gaps(curve: Path) -> list[int]:
+    """Env steps between consecutive evaluations in a curve (empty for fewer than two, or a damaged file)."""
+    try:
+        with open(curve, encoding="utf-8") as handle:
+            steps = [int(float(r["env_steps"])) for r in csv.DictReader(handle) if r.get("eval_success_rate", "") != ""]
+    except (OSError, UnicodeDecodeError, csv.Error, KeyError, TypeError, ValueError):
+        return []
+    return [b - a for a, b in zip(steps, steps[1:])]
+
+
+def curve_data_line(curve: Path, cfg: dict) -> str:
+    """The card's line on its curve file. Training evaluates at the end of the first update that ends
+    eval_every steps or more after the evaluation before it (train/ppo.py), so with long updates the gap
+    is eval_every rounded up to whole updates (65,536 for 50,000 with 32,768-step updates), and shorter
+    at a run's end or a resume: the line gives the gaps the curve has, not eval_every alone."""
+    gaps = _evaluation_gaps(curve)
+    when = (f"one at the end of each update that ends {cfg.get('eval_every', 0):,} steps or more after the "
+            f"evaluation before it, and one at the run's last step")
+    if gaps:
+        values, counts = np.unique(gaps, return_counts=True)
+        commonest = int(values[counts.argmax()])
+        when += (f": every {commonest:,} steps here" if len(values) == 1 else
+                 f": mostly every {commonest:,} steps here ({counts.max()} of {len(gaps)} gaps; "
+                 f"{int(values[0]):,}-{int(values[-1]):,} in all)")
+    return (f"Data: `{curve.name}` (evaluations of {cfg.get('eval_episodes', '?')} fixed seeds, mean action, {when}; "
+            f"and the success of the last 100 training episodes, sampled, after every update).")
+
+
 def _train_command(meta: dict) -> str:
     """The command that retrains this policy today: its preset, plus `--set` for every value the
     preset has changed since (or that was never the preset's), and the steps it really ran."""
@@ -245,9 +273,7 @@ def write_model_card(checkpoint, episodes: int = 100, command: str | None = None
     ]
     if has_curve:
         lines += ["## Learning curve", "", f"![learning curve]({curve_png.name})", "",
-                  f"Data: `{paths['curve'].name}` (evaluations of {cfg.get('eval_episodes', '?')} fixed seeds every "
-                  f"{cfg.get('eval_every', 0):,} steps, mean action; and the success of the last 100 training "
-                  f"episodes, sampled, after every update).", ""]
+                  curve_data_line(paths["curve"], cfg), ""]
     card.write_text("\n".join(lines))
     return card
 

@@ -11,7 +11,7 @@ from m3l_eval.models import get_method
 from m3l_eval.report.analysis import cell_table
 from m3l_eval.store import ResultsStore
 from m3l_eval.train.checkpoint import save_checkpoint
-from m3l_eval.train.model_card import CARD_FIRST_SEED, evaluate_in_domain
+from m3l_eval.train.model_card import CARD_FIRST_SEED, curve_data_line, evaluate_in_domain
 from m3l_eval.train.ppo import model_spec
 from m3l_eval.train.presets import preset
 
@@ -65,3 +65,21 @@ def test_the_blind_floor_takes_a_std_per_action_dimension():
     # One std per dimension draws what the same number for all does (the card passes the policy's own).
     blind = "blind Gaussian policy"
     assert run_oracle(blind, "insertion_v1", 3, 0, std=[0.3, 0.3, 0.3]) == run_oracle(blind, "insertion_v1", 3, 0, std=0.3)
+
+
+def test_the_card_gives_the_evaluation_gaps_its_curve_has_not_eval_every_alone(tmp_path):
+    """With 32,768-step updates and eval_every 50,000, training evaluates every 65,536 steps and once more
+    at its last step: the card says so, read from the curve, instead of "every 50,000 steps"."""
+    curve = tmp_path / "hand_egg-m3l-s0.curve.csv"
+    rows = ["env_steps,train_success_rate,eval_success_rate"]
+    for step in range(32_768, 229_377, 32_768):
+        evaluated = step in (65_536, 131_072, 196_608, 229_376)
+        rows.append(f"{step},0.0,{'0.1' if evaluated else ''}")
+    curve.write_text("\n".join(rows) + "\n")
+    line = curve_data_line(curve, {"eval_every": 50_000, "eval_episodes": 20})
+    assert "evaluations of 20 fixed seeds" in line and "50,000 steps or more after the evaluation before it" in line
+    assert "mostly every 65,536 steps here (2 of 3 gaps; 32,768-65,536 in all)" in line
+    curve.write_text("env_steps,eval_success_rate\n65536,0.1\n131072,0.2\n")
+    assert "every 65,536 steps here;" in curve_data_line(curve, {"eval_every": 50_000, "eval_episodes": 20})
+    curve.write_text("not a curve")
+    assert "here" not in curve_data_line(curve, {"eval_every": 50_000, "eval_episodes": 20})
