@@ -138,7 +138,10 @@ def _cmd_train(args) -> int:
     from m3l_eval.train import ppo
     from m3l_eval.train.checkpoint import CheckpointError
     from m3l_eval.train.config import ConfigError, prepare_run
+    from m3l_eval.train.deadline import Deadline, StopByError, parse_stop_by
 
+    with _usage_errors(StopByError):
+        deadline = Deadline(parse_stop_by(args.stop_by)) if args.stop_by else None
     with _usage_errors(ConfigError, CheckpointError):
         run = prepare_run(args.task, args.method, args.seed, preset_name=args.preset, steps=args.steps, out=args.out,
                           resume=args.resume, sets=args.set, device=args.device, encoder=args.encoder)
@@ -146,7 +149,7 @@ def _cmd_train(args) -> int:
         print(run.note, file=sys.stderr)
     with _usage_errors(CheckpointError, FrozenEncoderError):
         path = ppo.train(run.task, args.method, args.seed, run.cfg, run.out, resume=args.resume, device=args.device,
-                         preset_name=run.preset_name, encoder_path=args.encoder)
+                         preset_name=run.preset_name, encoder_path=args.encoder, deadline=deadline)
     print(f"wrote {path}")
     _print_best_evaluation(path)
     return 0
@@ -704,6 +707,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue the run saved at --out")
     train.add_argument("--device", default="auto", help="auto (a GPU when there is one), cpu or cuda")
     train.add_argument("--encoder", default=None, help="frozen method: a local frozen-encoder .safetensors file")
+    train.add_argument("--stop-by", default=None, metavar="WHEN",
+                       help="stop cleanly before WHEN (a session's or a scheduler's time limit): no update is "
+                            "begun that would end after it, and the last one is saved; continue with --resume. "
+                            "An ISO date-time (2026-12-24T04:20), a clock time (04:20, next occurrence) or a "
+                            "duration (2h30m, 90m)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override one preset value, e.g. --set batch_size=256 (repeatable; a model card "
                             "lists those that reproduce its run)")

@@ -17,21 +17,9 @@ POLICIES="${M3L_EGG_POLICIES_DIR:-policies}"  # where finished runs ship (a test
 STORE="${M3L_EGG_STORE:-reports/paper/store.sqlite}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
-finished() {  # checkpoint: true when it has run its whole budget
-  python - "$1" <<'EOF'
-import sys
-from m3l_eval.train.checkpoint import CheckpointError, read_metadata
-try:
-    meta = read_metadata(sys.argv[1])
-except (CheckpointError, OSError):
-    sys.exit(1)
-sys.exit(0 if meta["env_steps"] >= meta["train_config"]["total_steps"] else 1)
-EOF
-}
-
 (( $# )) || { echo "usage: $0 training/hand_egg-METHOD-sSEED.safetensors ..." >&2; exit 2; }
 for run in "$@"; do
-  if ! finished "$run"; then
+  if ! tools/run_has_finished.py "$run"; then
     echo "== $(date -u +%FT%TZ) not finished, left alone: $run"
     continue
   fi

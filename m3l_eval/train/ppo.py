@@ -28,6 +28,7 @@ from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
 from m3l_eval.train.allocator import keep_freed_memory
 from m3l_eval.train.checkpoint import CheckpointError, load_agent, obs_to_torch, read_metadata, save_checkpoint
+from m3l_eval.train.deadline import Deadline
 from m3l_eval.train.interrupts import HeldInterrupt, StopOnTerm
 from m3l_eval.train.policy import AgentPolicy
 from m3l_eval.train.presets import TrainConfig
@@ -86,11 +87,12 @@ def evaluate_agent(agent, info: PolicyInfo, task: str, episodes: int, device: st
 
 
 
-def _resume_curve(path: Path, step: int) -> tuple[float, int | None]:
+def _resume_curve(path: Path, step: int) -> tuple[list[float], int | None]:
     """A run killed without saving (SIGKILL, power) wrote curve rows for updates its checkpoint does
     not hold; the resume redoes those updates, so their rows go: one row per update, wall time rising.
-    Returns the last kept row's wall time (0 for none): it can exceed the checkpoint's, which was saved
-    before that step's evaluation ran, and the resumed rows must not go back in time. And the step of
+    Returns the kept rows' wall times (the last can exceed the checkpoint's, which was saved before
+    that step's evaluation ran, and the resumed rows must not go back in time; their gaps are the run's
+    cycle lengths, for --stop-by). And the step of
     the last kept evaluation (None for none): the resumed run evaluates eval_every steps after it, as
     the run would have without the stop."""
     with open(path, newline="") as handle:
@@ -98,18 +100,17 @@ def _resume_curve(path: Path, step: int) -> tuple[float, int | None]:
         fields, rows = reader.fieldnames, list(reader)
     kept = [r for r in rows if r.get("env_steps") and float(r["env_steps"]) <= step]
     walls = [float(r["wall_time_s"]) for r in kept if r.get("wall_time_s")]
-    last_wall = walls[-1] if walls else 0.0
     evaluated = [int(float(r["env_steps"])) for r in kept if r.get("eval_success_rate")]
     last_eval = evaluated[-1] if evaluated else None
     if fields is None or len(kept) == len(rows):
-        return last_wall, last_eval
+        return walls, last_eval
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
         writer.writerows(kept)
     os.replace(tmp, path)
-    return last_wall, last_eval
+    return walls, last_eval
 
 def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -> Path:
     """Train the run at `out` (with resume=True, go on where its checkpoint stands), holding it
@@ -122,7 +123,9 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -
 
 
 def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: bool = False, device: str = "auto",
-           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None) -> Path:
+           preset_name: str = "custom", progress: bool = True, log=print, encoder_path=None,
+           deadline: Deadline | None = None) -> Path:
+    """`deadline` (--stop-by): stop, saved, before a cycle that would not end by it (train/deadline.py)."""
     spec_task = get_task(task)
     method_spec = get_method(method)
     encoder_cfg, encoder_tensors = None, None
@@ -193,8 +196,10 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
     bar = _progress(progress, cfg.total_steps, global_step, out.name)
     curve_exists = paths["curve"].is_file() and resume
     if curve_exists:
-        last_wall, last_logged_eval = _resume_curve(paths["curve"], global_step)
-        wall_before = max(wall_before, last_wall)
+        walls, last_logged_eval = _resume_curve(paths["curve"], global_step)
+        wall_before = max([wall_before, *walls[-1:]])
+        if deadline is not None:
+            deadline.learn_cycles(walls[-3:])
         if last_logged_eval is not None:
             last_eval = last_logged_eval
 
@@ -241,7 +246,7 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
     # interrupt (Ctrl-C, SIGINT) saves them, so a resume loses no finished update; one that arrives
     # during an update is held until the update ends (`HeldInterrupt`).
     updated_at, in_update = global_step, False
-    held, ran_to_the_end = HeldInterrupt(log), False
+    held, ran_to_the_end, stopped_for_deadline = HeldInterrupt(log), False, False
     stop_on_term = StopOnTerm()  # SIGTERM saves and stops like Ctrl-C, until `finally` restores it
     stop_on_term.install()
     try:
@@ -251,6 +256,11 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
             log_curve({"env_steps": 0, "wall_time_s": 0.0, **evaluation})
             last_eval = 0
         while global_step < cfg.total_steps:
+            if deadline is not None:
+                if not deadline.allows_another():
+                    stopped_for_deadline = True
+                    break
+                deadline.start_cycle()
             if device == "cpu":
                 torch.set_num_threads(1)  # env workers own the cores while collecting
             # Feature statistics (feature_norm) are gathered on this rollout and take effect after its update.
@@ -367,6 +377,14 @@ def _train(task: str, method: str, seed: int, cfg: TrainConfig, out, *, resume: 
                        "train_episodes": len(recent_success), **losses, **evaluation})
             if interrupted:
                 raise KeyboardInterrupt  # saved below, at this update
+            if deadline is not None:
+                deadline.end_cycle()
+        if stopped_for_deadline:
+            if global_step > last_ckpt:
+                save(global_step, losses)
+            trained = f"saved {out} at step {global_step}" if global_step > first_step else "nothing trained"
+            log(f"stopped before --stop-by {deadline.describe()} (another update would end after it): {trained}; "
+                "continue with --resume")
         ran_to_the_end = True
     except KeyboardInterrupt:
         if not in_update and updated_at > first_step:

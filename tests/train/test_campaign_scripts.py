@@ -2,6 +2,7 @@
 each listed command parses as `m3l-eval train` and resolves to the values of that rule."""
 
 import shlex
+from datetime import datetime, timedelta
 import subprocess
 from pathlib import Path
 
@@ -68,6 +69,23 @@ def test_each_egg_lane_starts_on_its_own_run_and_skips_one_another_process_train
     assert "skipped, another process trains it" in done.stdout and "hand_egg-m3l-s0" in done.stdout
     assert done.stdout.count("not finished, left alone") == 4  # each run it trained goes to the finish step
 
+
+
+def test_a_lane_with_a_deadline_hands_it_to_its_run_and_stops_when_the_run_returns_short(tmp_path):
+    """--stop-by is resolved once, when the lane starts (a clock time read again later could mean
+    tomorrow), and passed to the run; a run that returns short of its budget stops the lane."""
+    env = _fake_m3l_eval(tmp_path)
+    done = subprocess.run([str(ROOT / "tools" / "hand_egg_runs.sh"), "lane", "1", "--stop-by", "3h"], env=env,
+                          capture_output=True, text=True, check=True)
+    asked = (tmp_path / "asked").read_text().splitlines()
+    assert len(asked) == 1 and "--method m3l-vision --seed 0" in asked[0]
+    stop_by = asked[0].split("--stop-by ")[1]
+    assert datetime.fromisoformat(stop_by) - datetime.now().astimezone() > timedelta(hours=2, minutes=59)
+    assert "stopped short of its budget" in done.stdout and "not finished, left alone" not in done.stdout
+    bad = subprocess.run([str(ROOT / "tools" / "hand_egg_runs.sh"), "lane", "1", "--stop-by", "soon"], env=env,
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "is not a time" in bad.stderr
+    assert (tmp_path / "asked").read_text().splitlines() == asked  # nothing started
 
 def _fake_m3l_eval(tmp_path):
     """A stand-in m3l-eval on PATH that records each command it is given; `card` writes the card file

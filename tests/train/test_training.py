@@ -2,6 +2,7 @@
 
 import csv
 import json
+from datetime import datetime, timezone
 from dataclasses import replace
 
 import numpy as np
@@ -507,3 +508,45 @@ def test_the_best_evaluated_weights_are_kept_beside_the_last_and_survive_a_resum
         train("insertion", "privileged", 0, replace(cfg, total_steps=256, eval_episodes=0), out, progress=False,
               log=lambda *_: None)
     assert best.read_bytes() == kept_best and paths_for(out)["curve"].read_bytes() == kept_curve
+
+
+def test_a_run_with_a_deadline_stops_saved_before_an_update_that_would_end_after_it(tmp_path, monkeypatch):
+    """--stop-by: each vector step takes one second of the run's clock here, so a cycle (2 envs x 128
+    steps) takes 128 s. With the deadline at 300 s the second cycle may start (128 + 1.1 x 128 < 300) and
+    the third may not; the run returns, saved at step 512, and a resume goes on from there."""
+    import m3l_eval.train.ppo as ppo
+    from m3l_eval.train.deadline import Deadline
+
+    clock = {"now": 0.0}
+    real = ppo.make_vec_env
+
+    def ticking(*args, **kwargs):
+        envs = real(*args, **kwargs)
+        step = envs.step
+
+        def timed(action):
+            clock["now"] += 1.0
+            return step(action)
+
+        envs.step = timed
+        return envs
+
+    monkeypatch.setattr(ppo, "make_vec_env", ticking)
+    out = tmp_path / "run.safetensors"
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=2048)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9)
+    at = datetime.fromtimestamp(300.0, tz=timezone.utc)
+    logs = []
+    train("insertion", "e2e", 0, cfg, out, progress=False, log=logs.append,
+          deadline=Deadline(at, clock=lambda: clock["now"]))
+    assert read_metadata(out)["env_steps"] == 512 and paths_for(out)["state"].is_file()
+    assert [int(row["env_steps"]) for row in _curve(out)] == [256, 512]
+    assert any("stopped before --stop-by" in line and "at step 512" in line for line in logs)
+    # Resumed just short of a deadline, the run knows its cycles from its curve and starts none.
+    logs.clear()
+    train("insertion", "e2e", 0, cfg, out, resume=True, progress=False, log=logs.append,
+          deadline=Deadline(at, clock=lambda: 300.0 - 1e-3))
+    assert read_metadata(out)["env_steps"] == 512 and any("nothing trained" in line for line in logs)
+    train("insertion", "e2e", 0, replace(cfg, total_steps=1024), out, resume=True, progress=False,
+          log=lambda *_: None)
+    assert read_metadata(out)["env_steps"] == 1024
