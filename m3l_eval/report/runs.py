@@ -17,7 +17,7 @@ import pandas as pd
 
 from m3l_eval.report.learning import curve_path_for, hyperparameters, variants
 
-COLUMNS = ["run", "task", "method", "seed", "env steps", "training now", "wall time", "steps/s", "last evaluation",
+COLUMNS = ["run", "task", "method", "seed", "env steps", "training now", "wall time", "steps/s", "to go", "last evaluation",
            "best evaluation", "training episodes", "entropy", "differs in"]
 
 
@@ -30,11 +30,35 @@ def _evaluation(rate: float, episodes: float, step: float) -> str:
     return (f"{k}/{int(episodes)}" if k is not None else f"{rate:.0%}") + f" at {int(step):,}"
 
 
-def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int) -> dict:
-    out = {"last evaluation": "", "best evaluation": "", "training episodes": "", "entropy": ""}
+def _hours_minutes(seconds: float) -> str:
+    return f"{int(seconds // 3600)}:{int(seconds % 3600 // 60):02d}"
+
+
+def _time_to_go(curve: pd.DataFrame, env_steps: int, total_steps, window: int) -> str:
+    """Training time left to the run's budget at the pace of its last ``window`` updates (the curve's
+    wall time counts training only, so the gap between two sessions is not in it): the pace of now, on a
+    shared machine, rather than the run's average. "done" at its budget; "" when the curve cannot tell."""
+    if not isinstance(total_steps, (int, float)) or total_steps <= 0:
+        return ""
+    if env_steps >= total_steps:
+        return "done"
+    steps, wall = _numeric(curve, "env_steps"), _numeric(curve, "wall_time_s").reindex(curve.index)
+    timed = pd.DataFrame({"steps": steps, "wall": wall}).dropna().tail(window + 1)
+    if len(timed) < 2:
+        return ""
+    done_steps, took = timed["steps"].iloc[-1] - timed["steps"].iloc[0], timed["wall"].iloc[-1] - timed["wall"].iloc[0]
+    if done_steps <= 0 or took <= 0:
+        return ""
+    return _hours_minutes((total_steps - env_steps) * took / done_steps)
+
+
+def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int, total_steps=None) -> dict:
+    out = {"to go": "done" if isinstance(total_steps, int) and 0 < total_steps <= env_steps else "",
+           "last evaluation": "", "best evaluation": "", "training episodes": "", "entropy": ""}
     if curve is None or "env_steps" not in curve:
         return out
     curve = curve[pd.to_numeric(curve["env_steps"], errors="coerce") <= env_steps]
+    out["to go"] = _time_to_go(curve, env_steps, total_steps, window)
     rate, episodes = _numeric(curve, "eval_success_rate"), _numeric(curve, "eval_episodes")
     evals = curve.assign(rate=rate, episodes=episodes.reindex(curve.index)).dropna(subset=["rate"])
     if not evals.empty:
@@ -81,7 +105,8 @@ def _unique_names(paths: list[Path]) -> list[str]:
 
 def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
     """One row per checkpoint. ``training now``: "yes" while a process trains the run (its lock is
-    held: `train/run_lock.py`). ``training episodes``: the mean of the last ``window`` logged
+    held: `train/run_lock.py`). ``to go``: training time left to its budget at the pace of its last
+    ``window`` updates. ``training episodes``: the mean of the last ``window`` logged
     training-episode success rates (sampled actions, each over the last 100 episodes); ``differs
     in``: the hyper-parameters in which a run differs from the other runs of its task and method.
     Raises CheckpointError for a file that is not a policy checkpoint."""
@@ -93,9 +118,10 @@ def run_table(checkpoints, window: int = 10) -> pd.DataFrame:
         wall = float(meta["wall_time_s"])
         rows.append({"task": meta["task"], "method": meta["method"], "seed": meta["training_seed"],
                      "env steps": f"{meta['env_steps']:,}", "training now": "yes" if trainer_of(path) else "",
-                     "wall time": f"{int(wall // 3600)}:{int(wall % 3600 // 60):02d}",
+                     "wall time": _hours_minutes(wall),
                      "steps/s": f"{meta['env_steps'] / wall:.0f}" if wall > 0 else "",
-                     **_curve_summary(curve, meta["env_steps"], window), "source": str(path)})
+                     **_curve_summary(curve, meta["env_steps"], window, meta["train_config"].get("total_steps")),
+                     "source": str(path)})
         configs[str(path)] = hyperparameters(meta["train_config"])  # the metadata already read
     if not rows:
         return pd.DataFrame(columns=COLUMNS)

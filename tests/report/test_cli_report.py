@@ -307,8 +307,12 @@ def test_figures_keep_runs_of_different_hyperparameters_apart(sim_store, tmp_pat
 def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys):
     runs = tmp_path / "training"
     runs.mkdir()
-    _tiny_checkpoint(runs / "insertion-m3l-s0.safetensors", "m3l", 0, [0.0, 0.1, 0.3], {"lr": 3e-4})
-    _tiny_checkpoint(runs / "insertion-m3l-s1.safetensors", "m3l", 1, [0.0, 0.1, 0.3], {"lr": 1e-3})
+    _tiny_checkpoint(runs / "insertion-m3l-s0.safetensors", "m3l", 0, [0.0, 0.1, 0.3], {"lr": 3e-4, "total_steps": 1000})
+    _tiny_checkpoint(runs / "insertion-m3l-s1.safetensors", "m3l", 1, [0.0, 0.1, 0.3], {"lr": 1e-3, "total_steps": 200})
+    # s0 at 200 of 1,000 steps; its last 2 updates took 150 s for 150 steps, so 800 steps take 800 s more
+    # (its first, slower, update is outside the window).
+    pd.DataFrame({"env_steps": [0, 50, 100, 200], "wall_time_s": [0.0, 400.0, 475.0, 550.0]}).to_csv(
+        runs / "insertion-m3l-s0.curve.csv", index=False)
     # s1's curve as a live run leaves it: evaluations of 20 episodes, training rows between them,
     # and rows past the checkpoint's step (200), which --resume would not continue from.
     pd.DataFrame({"env_steps": [0, 100, 150, 200, 250, 300], "eval_success_rate": [0.0, 0.25, None, 0.1, None, 0.9],
@@ -329,6 +333,7 @@ def test_runs_lists_where_each_run_stands_as_of_its_checkpoint(tmp_path, capsys)
     assert s1["training episodes"] == "25%" and s1["entropy"] == "3.00"  # rows 150 and 200
     assert s1["differs in"] == "lr=0.001" and table.loc["insertion-m3l-s0", "differs in"] == "lr=0.0003"
     assert table.loc["insertion-m3l-s0", "training episodes"] == ""  # its curve has no training column
+    assert (table.loc["insertion-m3l-s0", "to go"], s1["to go"]) == ("0:13", "done")  # s1 is at its budget
     assert main(["runs", "--csv", str(best)]) == 0  # named alone, the best file is listed, from its run's curve
     alone = pd.read_csv(io.StringIO(capsys.readouterr().out), keep_default_na=False, dtype=str)
     assert list(alone["run"]) == ["insertion-m3l-s1.best"] and alone["best evaluation"][0] == "5/20 at 100"
