@@ -150,9 +150,23 @@ def _cmd_train(args) -> int:
     with _usage_errors(CheckpointError, FrozenEncoderError):
         path = ppo.train(run.task, args.method, args.seed, run.cfg, run.out, resume=args.resume, device=args.device,
                          preset_name=run.preset_name, encoder_path=args.encoder, deadline=deadline)
-    print(f"wrote {path}")
+    _print_where_the_run_stands(path)
     _print_best_evaluation(path)
     return 0
+
+
+def _print_where_the_run_stands(path) -> None:
+    """"wrote PATH" for a run at its budget; for one that --stop-by ended short of it, where it stands."""
+    from m3l_eval.train.checkpoint import read_metadata
+
+    meta = read_metadata(path) if path.is_file() else None
+    total = meta["train_config"].get("total_steps") if meta else None
+    if meta and isinstance(total, int) and meta["env_steps"] < total:
+        print(f"{path} at step {meta['env_steps']:,} of {total:,}: continue with --resume")
+    elif meta:
+        print(f"wrote {path}")
+    else:
+        print(f"nothing saved at {path}")
 
 
 def _print_best_evaluation(path) -> None:

@@ -5,6 +5,7 @@ from datetime import datetime, timedelta, timezone
 import pytest
 
 from m3l_eval.cli import main
+from m3l_eval.train.checkpoint import read_metadata
 from m3l_eval.train.deadline import MARGIN, Deadline, StopByError, parse_stop_by
 
 NOW = datetime(2026, 12, 24, 3, 0, 0, tzinfo=timezone.utc)
@@ -44,3 +45,17 @@ def test_train_cli_rejects_a_bad_stop_by_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--stop-by 'teatime' is not a time" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_run_stopped_by_its_deadline_says_where_it_stands_and_resumes(tmp_path, capsys):
+    """Through the CLI: a budget far beyond what 15 seconds allow (start-up included) ends saved, short of it, exit 0."""
+    out = tmp_path / "run.safetensors"
+    argv = ["train", "--task", "insertion", "--method", "privileged", "--out", str(out), "--steps", "1000000",
+            "--set", "n_envs=1", "--set", "rollout=64", "--set", "batch_size=32", "--set", "epochs=1",
+            "--set", "eval_episodes=0", "--stop-by", "15s"]
+    assert main(argv) == 0
+    printed = capsys.readouterr()
+    steps = read_metadata(out)["env_steps"]
+    assert 64 <= steps < 1_000_000 and steps % 64 == 0
+    assert f"at step {steps:,} of 1,000,000: continue with --resume" in printed.out
+    assert "stopped before --stop-by" in printed.out + printed.err
