@@ -50,6 +50,9 @@ case "$mode" in
   lane) first=$(( ${2:-0} - 1 )); shift $(( $# < 2 ? $# : 2 )) ;;
   run) shift ;;
 esac
+if [[ "$mode" == lane || "$mode" == run ]] && (( $# )) && [[ "$1" != --stop-by || $# -ne 2 ]]; then
+  echo "usage: $0 lane N|run [--stop-by WHEN] (not: $*)" >&2; exit 2
+fi
 if [[ "${1:-}" == --stop-by ]]; then
   # Resolved now: a clock time read again by a run started after it would mean tomorrow.
   STOP_BY=$(python -c 'import sys
