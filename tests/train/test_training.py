@@ -550,3 +550,18 @@ def test_a_run_with_a_deadline_stops_saved_before_an_update_that_would_end_after
     train("insertion", "e2e", 0, replace(cfg, total_steps=1024), out, resume=True, progress=False,
           log=lambda *_: None)
     assert read_metadata(out)["env_steps"] == 1024
+
+
+def test_a_deadline_that_never_comes_changes_no_number(tmp_path):
+    """--stop-by only decides when to stop: a run with a deadline far ahead trains the weights a run
+    without one trains, bit for bit (the egg's runs take it up mid-run)."""
+    from m3l_eval.train.deadline import Deadline
+
+    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=512)
+    cfg = replace(cfg, eval_every=10**9, eval_episodes=0)
+    plain, timed = tmp_path / "plain.safetensors", tmp_path / "timed.safetensors"
+    train("insertion", "e2e", 0, cfg, plain, progress=False, log=lambda *_: None)
+    far = datetime.now(timezone.utc).replace(year=datetime.now().year + 1)
+    train("insertion", "e2e", 0, cfg, timed, progress=False, log=lambda *_: None, deadline=Deadline(far))
+    a, b = load_agent(plain)[0].state_dict(), load_agent(timed)[0].state_dict()
+    assert read_metadata(timed)["env_steps"] == 512 and all(torch.equal(a[k], b[k]) for k in a)
