@@ -34,7 +34,7 @@ def _hours_minutes(seconds: float) -> str:
     return f"{int(seconds // 3600)}:{int(seconds % 3600 // 60):02d}"
 
 
-def _time_to_go(curve: pd.DataFrame, env_steps: int, total_steps, window: int) -> str:
+def _time_to_go(curve: pd.DataFrame | None, env_steps: int, total_steps, window: int) -> str:
     """Training time left to the run's budget at the pace of its last ``window`` updates (the curve's
     wall time counts training only, so the gap between two sessions is not in it): the pace of now, on a
     shared machine, rather than the run's average. "done" at its budget; "" when the curve cannot tell."""
@@ -42,6 +42,8 @@ def _time_to_go(curve: pd.DataFrame, env_steps: int, total_steps, window: int) -
         return ""
     if env_steps >= total_steps:
         return "done"
+    if curve is None:
+        return ""
     steps, wall = _numeric(curve, "env_steps"), _numeric(curve, "wall_time_s").reindex(curve.index)
     timed = pd.DataFrame({"steps": steps, "wall": wall}).dropna().tail(window + 1)
     if len(timed) < 2:
@@ -53,12 +55,14 @@ def _time_to_go(curve: pd.DataFrame, env_steps: int, total_steps, window: int) -
 
 
 def _curve_summary(curve: pd.DataFrame | None, env_steps: int, window: int, total_steps=None) -> dict:
-    out = {"to go": "done" if isinstance(total_steps, int) and 0 < total_steps <= env_steps else "",
-           "last evaluation": "", "best evaluation": "", "training episodes": "", "entropy": ""}
-    if curve is None or "env_steps" not in curve:
-        return out
-    curve = curve[pd.to_numeric(curve["env_steps"], errors="coerce") <= env_steps]
+    out = {"last evaluation": "", "best evaluation": "", "training episodes": "", "entropy": ""}
+    if curve is not None and "env_steps" in curve:
+        curve = curve[pd.to_numeric(curve["env_steps"], errors="coerce") <= env_steps]
+    else:
+        curve = None
     out["to go"] = _time_to_go(curve, env_steps, total_steps, window)
+    if curve is None:
+        return out
     rate, episodes = _numeric(curve, "eval_success_rate"), _numeric(curve, "eval_episodes")
     evals = curve.assign(rate=rate, episodes=episodes.reindex(curve.index)).dropna(subset=["rate"])
     if not evals.empty:
