@@ -2,7 +2,7 @@
 
 import csv
 import json
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from dataclasses import replace
 
 import numpy as np
@@ -554,14 +554,16 @@ def test_a_run_with_a_deadline_stops_saved_before_an_update_that_would_end_after
 
 def test_a_deadline_that_never_comes_changes_no_number(tmp_path):
     """--stop-by only decides when to stop: a run with a deadline far ahead trains the weights a run
-    without one trains, bit for bit (the egg's runs take it up mid-run)."""
-    from m3l_eval.train.deadline import Deadline
+    without one trains, bit for bit (the egg's runs take it up mid-run). Each run in a process of its
+    own, as the campaigns run them: two runs in one process do not replay each other's bits."""
+    import subprocess
+    import sys
 
-    cfg = replace(preset("cpu", "insertion"), **SMALL, total_steps=512)
-    cfg = replace(cfg, eval_every=10**9, eval_episodes=0)
     plain, timed = tmp_path / "plain.safetensors", tmp_path / "timed.safetensors"
-    train("insertion", "e2e", 0, cfg, plain, progress=False, log=lambda *_: None)
-    far = datetime.now(timezone.utc).replace(year=datetime.now().year + 1)
-    train("insertion", "e2e", 0, cfg, timed, progress=False, log=lambda *_: None, deadline=Deadline(far))
+    small = ["--set", "n_envs=2", "--set", "rollout=256", "--set", "batch_size=64", "--set", "epochs=2",
+             "--set", "eval_episodes=0", "--steps", "512"]
+    for out, extra in ((plain, []), (timed, ["--stop-by", "8760h"])):
+        subprocess.run([sys.executable, "-m", "m3l_eval.cli", "train", "--task", "insertion", "--method", "e2e",
+                        "--out", str(out), *small, *extra], check=True, capture_output=True)
     a, b = load_agent(plain)[0].state_dict(), load_agent(timed)[0].state_dict()
     assert read_metadata(timed)["env_steps"] == 512 and all(torch.equal(a[k], b[k]) for k in a)
