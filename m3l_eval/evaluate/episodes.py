@@ -74,8 +74,9 @@ def _envs(env_id: str, obs_keys: tuple[str, ...], n: int) -> list:
 
 
 @contextlib.contextmanager
-def _one_torch_thread():
-    """One intra-op thread while a chunk runs, as in a worker process, then the caller's count back."""
+def one_torch_thread():
+    """One intra-op thread while a chunk runs (as in a worker process) or a training run is built and
+    run (train/ppo.py), then the caller's count back."""
     try:
         import torch
     except ImportError:  # pragma: no cover - torch is a dependency; a policy without it needs no threads
@@ -90,7 +91,7 @@ def _one_torch_thread():
 
 
 def run_chunk(chunk: Chunk) -> list[EpisodeResult]:
-    with _one_torch_thread():
+    with one_torch_thread():
         return run_episodes(_policy(chunk.policy_ref, chunk.task, chunk.options), chunk.task, chunk.protocol,
                             chunk.cell, chunk.seeds, chunk.deterministic)
 

@@ -20,7 +20,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from m3l_eval.envs import get_task
-from m3l_eval.evaluate.episodes import run_episodes
+from m3l_eval.evaluate.episodes import one_torch_thread, run_episodes
 from m3l_eval.evaluate.policies import PolicyInfo
 from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
@@ -116,7 +116,11 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -
     """Train the run at `out` (with resume=True, go on where its checkpoint stands), holding it
     against a second process for as long as it trains (train/run_lock.py). Options: `_train`'s."""
     try:
-        with training_lock(out):
+        # One thread while the run is built: orthogonal init (a QR) gives other bits under another
+        # thread count, so without it a seed's first weights would depend on the machine's cores and
+        # on what the caller last set (a second run in one process did not replay the first). The
+        # loop sets its own counts; the caller's comes back at the end.
+        with training_lock(out), one_torch_thread():
             return _train(task, method, seed, cfg, out, **options)
     except RunLockError as err:
         raise CheckpointError(str(err)) from None

@@ -554,16 +554,32 @@ def test_a_run_with_a_deadline_stops_saved_before_an_update_that_would_end_after
 
 def test_a_deadline_that_never_comes_changes_no_number(tmp_path):
     """--stop-by only decides when to stop: a run with a deadline far ahead trains the weights a run
-    without one trains, bit for bit (the egg's runs take it up mid-run). Each run in a process of its
-    own, as the campaigns run them: two runs in one process do not replay each other's bits."""
-    import subprocess
-    import sys
+    without one trains, bit for bit (the egg's runs take it up mid-run)."""
+    from m3l_eval.train.deadline import Deadline
 
+    cfg = replace(preset("cpu", "insertion"), **{**SMALL, "eval_episodes": 0}, total_steps=512)
     plain, timed = tmp_path / "plain.safetensors", tmp_path / "timed.safetensors"
-    small = ["--set", "n_envs=2", "--set", "rollout=256", "--set", "batch_size=64", "--set", "epochs=2",
-             "--set", "eval_episodes=0", "--steps", "512"]
-    for out, extra in ((plain, []), (timed, ["--stop-by", "8760h"])):
-        subprocess.run([sys.executable, "-m", "m3l_eval.cli", "train", "--task", "insertion", "--method", "e2e",
-                        "--out", str(out), *small, *extra], check=True, capture_output=True)
+    train("insertion", "e2e", 0, cfg, plain, progress=False, log=lambda *_: None)
+    year_ahead = Deadline(datetime.now(timezone.utc) + timedelta(days=365))
+    train("insertion", "e2e", 0, cfg, timed, progress=False, log=lambda *_: None, deadline=year_ahead)
     a, b = load_agent(plain)[0].state_dict(), load_agent(timed)[0].state_dict()
     assert read_metadata(timed)["env_steps"] == 512 and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_seed_trains_the_same_weights_whatever_thread_count_the_caller_left(tmp_path):
+    """Orthogonal init gives other bits under another intra-op thread count: a run is built on one
+    thread, so a seed's weights do not depend on the machine's cores or on a run before it in the
+    process, and the caller's count comes back."""
+    cfg = replace(preset("cpu", "insertion"), **{**SMALL, "eval_episodes": 0}, total_steps=256)
+    before = torch.get_num_threads()
+    weights = []
+    try:
+        for threads in (2, 1):
+            torch.set_num_threads(threads)
+            out = tmp_path / f"threads{threads}.safetensors"
+            train("insertion", "e2e", 0, cfg, out, progress=False, log=lambda *_: None)
+            assert torch.get_num_threads() == threads
+            weights.append(load_agent(out)[0].state_dict())
+    finally:
+        torch.set_num_threads(before)
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
