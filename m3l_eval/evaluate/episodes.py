@@ -9,7 +9,6 @@ thread in a worker and in the parent alike, so the thread count cannot change a 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from m3l_eval.evaluate.loading import PolicyOptions, load_policy
 from m3l_eval.evaluate.protocol import Cell, Protocol
 from m3l_eval.perturb.base import episode_rng
 from m3l_eval.signals import check_signals
+from m3l_eval.torch_threads import torch_threads
 
 
 @dataclass(frozen=True)
@@ -73,25 +73,8 @@ def _envs(env_id: str, obs_keys: tuple[str, ...], n: int) -> list:
     return pool[:n]
 
 
-@contextlib.contextmanager
-def one_torch_thread():
-    """One intra-op thread while a chunk runs (as in a worker process) or a training run is built and
-    run (train/ppo.py), then the caller's count back."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a dependency; a policy without it needs no threads
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def run_chunk(chunk: Chunk) -> list[EpisodeResult]:
-    with one_torch_thread():
+    with torch_threads(1):  # one thread, as in a worker process
         return run_episodes(_policy(chunk.policy_ref, chunk.task, chunk.options), chunk.task, chunk.protocol,
                             chunk.cell, chunk.seeds, chunk.deterministic)
 

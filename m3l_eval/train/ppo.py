@@ -20,12 +20,13 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from m3l_eval.envs import get_task
-from m3l_eval.evaluate.episodes import one_torch_thread, run_episodes
+from m3l_eval.evaluate.episodes import run_episodes
 from m3l_eval.evaluate.policies import PolicyInfo
 from m3l_eval.evaluate.protocol import parse_protocol
 from m3l_eval.models import ModelSpec, get_method
 from m3l_eval.signals import check_signals
 from m3l_eval.stats import wilson_interval
+from m3l_eval.torch_threads import torch_threads
 from m3l_eval.train.allocator import keep_freed_memory
 from m3l_eval.train.checkpoint import CheckpointError, load_agent, obs_to_torch, read_metadata, save_checkpoint
 from m3l_eval.train.deadline import Deadline
@@ -116,11 +117,9 @@ def train(task: str, method: str, seed: int, cfg: TrainConfig, out, **options) -
     """Train the run at `out` (with resume=True, go on where its checkpoint stands), holding it
     against a second process for as long as it trains (train/run_lock.py). Options: `_train`'s."""
     try:
-        # One thread while the run is built: orthogonal init (a QR) gives other bits under another
-        # thread count, so without it a seed's first weights would depend on the machine's cores and
-        # on what the caller last set (a second run in one process did not replay the first). The
-        # loop sets its own counts; the caller's comes back at the end.
-        with training_lock(out), one_torch_thread():
+        # Built on one thread, as evaluation runs (torch_threads.py: init bits depend on the count);
+        # the loop sets its own counts, and the caller's comes back at the end.
+        with training_lock(out), torch_threads(1):
             return _train(task, method, seed, cfg, out, **options)
     except RunLockError as err:
         raise CheckpointError(str(err)) from None
