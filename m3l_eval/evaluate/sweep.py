@@ -190,6 +190,8 @@ def execute_sweep(plan: SweepPlan, store: ResultsStore, executor, *, progress=No
     """Run the planned chunks, writing each finished chunk in one transaction. Returns new episodes."""
     protocol = plan.protocol
     check_stored_definition(protocol, store)  # again: another sweep may have written since planning
+    if not plan.chunks:  # a resumed sweep with nothing left: no run row, the store is left as it was
+        return 0
     by_ref = {p.ref: p for p in plan.policies}
     run_id = store.start_run(protocol.name, protocol.digest, _protocol_text(protocol),
                              provenance(command=command, executor=executor.describe(),
