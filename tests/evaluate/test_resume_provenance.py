@@ -63,17 +63,6 @@ def test_resuming_onto_episodes_of_another_simulation_is_refused_unless_asked(tm
         assert plan_sweep(make_protocol({}, episodes=2, name="other"), ["random"], store).chunks
 
 
-def test_a_resumed_sweep_with_nothing_left_leaves_the_store_as_it_was(tmp_path, make_protocol):
-    protocol, path = _swept_store(tmp_path, make_protocol)
-    before = path.read_bytes()
-    with ResultsStore(path) as store:
-        plan = plan_sweep(protocol, ["random"], store, batch_size=2)
-        with LocalExecutor(1) as executor:
-            assert execute_sweep(plan, store, executor) == 0
-        assert len(store.runs()) == 1  # no empty run row recorded beside the one that stored the episodes
-    assert path.read_bytes() == before
-
-
 def test_older_runs_that_recorded_nothing_are_not_judged(tmp_path, make_protocol):
     protocol, path = _swept_store(tmp_path, make_protocol)
     _set_provenance(path, lambda p: p.clear())

@@ -83,12 +83,14 @@ def test_a_rerun_skips_what_is_stored_and_duplicates_nothing(make_protocol, tmp_
     protocol = make_protocol(AXES, episodes=2)
     store_path = tmp_path / "s.sqlite"
     first = _sweep(protocol, ["random"], store_path, LocalExecutor(1))
+    before = store_path.read_bytes()
     with ResultsStore(store_path) as store:
         plan = plan_sweep(protocol, ["random"], store, batch_size=2)
         assert plan.chunks == [] and plan.skipped_episodes == len(first)
         assert execute_sweep(plan, store, LocalExecutor(1)) == 0
         assert store.count() == len(first)
-        assert len(store.runs()) == 2  # each run's provenance is kept
+        assert len(store.runs()) == 1  # a run that stores nothing records no provenance row
+    assert store_path.read_bytes() == before  # a committed store re-swept is left as it was
 
 
 def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
